@@ -1,0 +1,1 @@
+"""The simulator layer (installed as ``mopa_rl.envs``): everything that imports ManiSkill/SAPIEN."""

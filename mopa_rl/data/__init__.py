@@ -1,0 +1,1 @@
+"""Demonstrations: MS-HAB-format readers, memory-mapped replay buffers, chunk sampling, normalization."""

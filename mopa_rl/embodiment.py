@@ -1,0 +1,243 @@
+"""Embodiments: how a robot's native action vector relates to MoPA's whole-body action.
+
+MoPA predicts a whole-body action split into a manipulation branch and a mobility branch. A robot's
+controller usually takes a longer vector (Fetch's ``pd_joint_delta_pos`` has 13 entries, the head
+included). An :class:`Embodiment` records, as data, which whole-body entry drives each controller
+entry (or which constant holds it still), which entries form each branch, which joints are virtual
+(dropped from the proprioceptive state) and which cameras the policy sees. Another robot, e.g. a
+17-D two-arm base, is a new instance or a YAML file, not new code.
+
+This module imports no simulator: the data pipeline uses it to reduce recorded 13-D actions to the
+11-D whole-body action.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+__all__ = ["FETCH", "Embodiment", "get_embodiment", "register_embodiment"]
+
+
+@dataclass(frozen=True)
+class Embodiment:
+    """Action and observation layout of one robot.
+
+    Attributes:
+        name: registry name (``"fetch"``).
+        action_names: names of the whole-body action entries, length ``action_dim``.
+        manip_indices: whole-body indices of the manipulation branch (``d_man`` of them).
+        mobile_indices: whole-body indices of the mobility branch (``d_mob`` of them).
+        robot_action_names: names of the controller's native action entries, in controller order;
+            checked against the simulator's controllers when an env is built.
+        robot_action_source: for each native entry, the whole-body index that drives it, or ``None``
+            when it is held at ``robot_action_fill`` (e.g. Fetch's head).
+        robot_action_fill: the value used for entries whose source is ``None``.
+        virtual_joints: joints the simulator exposes but a real robot does not report (Fetch's
+            planar base joints); removed from ``qpos``/``qvel`` in the state.
+        cameras: camera names the policy sees, in order.
+        control_mode: the simulator controller this layout belongs to.
+    """
+
+    name: str
+    action_names: tuple[str, ...]
+    manip_indices: tuple[int, ...]
+    mobile_indices: tuple[int, ...]
+    robot_action_names: tuple[str, ...]
+    robot_action_source: tuple[int | None, ...]
+    robot_action_fill: tuple[float, ...] = ()
+    virtual_joints: tuple[str, ...] = ()
+    cameras: tuple[str, ...] = ()
+    control_mode: str = "pd_joint_delta_pos"
+    _source_index: torch.Tensor = field(init=False, repr=False, compare=False)
+    _fill_values: torch.Tensor = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        d = len(self.action_names)
+        branches = list(self.manip_indices) + list(self.mobile_indices)
+        if sorted(branches) != list(range(d)):
+            raise ValueError(
+                f"embodiment {self.name!r}: manip_indices {list(self.manip_indices)} and "
+                f"mobile_indices {list(self.mobile_indices)} must together cover 0..{d - 1} "
+                "exactly once"
+            )
+        n = len(self.robot_action_names)
+        if len(self.robot_action_source) != n:
+            raise ValueError(
+                f"embodiment {self.name!r}: robot_action_source has {len(self.robot_action_source)} "
+                f"entries, robot_action_names has {n}"
+            )
+        fill = tuple(self.robot_action_fill) or (0.0,) * n
+        if len(fill) != n:
+            raise ValueError(
+                f"embodiment {self.name!r}: robot_action_fill has {len(fill)} entries, expected {n}"
+            )
+        used = [s for s in self.robot_action_source if s is not None]
+        bad = [s for s in used if not 0 <= s < d]
+        if bad:
+            raise ValueError(
+                f"embodiment {self.name!r}: robot_action_source refers to whole-body indices {bad} "
+                f"outside 0..{d - 1}"
+            )
+        if sorted(used) != list(range(d)):
+            raise ValueError(
+                f"embodiment {self.name!r}: every whole-body entry must drive exactly one robot "
+                f"entry; robot_action_source uses {sorted(used)}"
+            )
+        object.__setattr__(self, "robot_action_fill", fill)
+        # One gather over [whole-body action, fill values]: a held native entry i reads column
+        # action_dim + i, a driven one reads its whole-body source.
+        src = [d + i if s is None else s for i, s in enumerate(self.robot_action_source)]
+        object.__setattr__(self, "_source_index", torch.tensor(src, dtype=torch.long))
+        object.__setattr__(self, "_fill_values", torch.tensor(fill, dtype=torch.float32))
+
+    # -- sizes --------------------------------------------------------------------------------
+    @property
+    def action_dim(self) -> int:
+        """Whole-body action size (11 for Fetch)."""
+        return len(self.action_names)
+
+    @property
+    def robot_action_dim(self) -> int:
+        """Native controller action size (13 for Fetch)."""
+        return len(self.robot_action_names)
+
+    @property
+    def d_man(self) -> int:
+        return len(self.manip_indices)
+
+    @property
+    def d_mob(self) -> int:
+        return len(self.mobile_indices)
+
+    @property
+    def held_indices(self) -> tuple[int, ...]:
+        """Native entries that no whole-body entry drives (held at their fill value)."""
+        return tuple(i for i, s in enumerate(self.robot_action_source) if s is None)
+
+    # -- conversions --------------------------------------------------------------------------
+    def to_robot_action(self, action: torch.Tensor) -> torch.Tensor:
+        """Whole-body ``(..., action_dim)`` -> native ``(..., robot_action_dim)``.
+
+        Held entries get their fill value (Fetch: the head stays still).
+        """
+        if action.shape[-1] != self.action_dim:
+            raise ValueError(
+                f"embodiment {self.name!r}: expected whole-body actions of size {self.action_dim}, "
+                f"got shape {tuple(action.shape)}"
+            )
+        fill = self._fill_values.to(device=action.device, dtype=action.dtype)
+        padded = torch.cat([action, fill.expand(*action.shape[:-1], -1)], dim=-1)
+        return padded[..., self._source_index.to(action.device)]
+
+    def from_robot_action(self, robot_action: torch.Tensor) -> torch.Tensor:
+        """Native ``(..., robot_action_dim)`` -> whole-body ``(..., action_dim)`` (held entries dropped)."""
+        if robot_action.shape[-1] != self.robot_action_dim:
+            raise ValueError(
+                f"embodiment {self.name!r}: expected native actions of size "
+                f"{self.robot_action_dim}, got shape {tuple(robot_action.shape)}"
+            )
+        order = [0] * self.action_dim
+        for native, src in enumerate(self.robot_action_source):
+            if src is not None:
+                order[src] = native
+        return robot_action[..., order]
+
+    def held_deviation(self, robot_action: torch.Tensor) -> torch.Tensor:
+        """Largest ``|value - fill|`` over held entries, per row ``(...)``; 0 when none are held."""
+        if not self.held_indices:
+            return robot_action.new_zeros(robot_action.shape[:-1])
+        idx = list(self.held_indices)
+        fill = self._fill_values[idx].to(robot_action.device, robot_action.dtype)
+        return (robot_action[..., idx] - fill).abs().amax(dim=-1)
+
+    def split(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Whole-body ``(..., action_dim)`` -> ``((..., d_man), (..., d_mob))``."""
+        return action[..., list(self.manip_indices)], action[..., list(self.mobile_indices)]
+
+    def merge(self, manip: torch.Tensor, mobile: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`split`: ``((..., d_man), (..., d_mob))`` -> ``(..., action_dim)``."""
+        out = manip.new_empty((*manip.shape[:-1], self.action_dim))
+        out[..., list(self.manip_indices)] = manip
+        out[..., list(self.mobile_indices)] = mobile
+        return out
+
+    # -- (de)serialisation --------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
+            for f in dataclasses.fields(self)
+            if f.init
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Embodiment:
+        """Build from a mapping (a YAML file, a checkpoint's metadata); unknown keys are refused."""
+        names = {f.name for f in dataclasses.fields(cls) if f.init}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown embodiment field(s) {unknown}; expected some of {sorted(names)}")
+        kwargs = {
+            k: tuple(v) if isinstance(v, Sequence) and not isinstance(v, str) else v
+            for k, v in data.items()
+        }
+        return cls(**kwargs)
+
+
+_ARM = (
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "upperarm_roll_joint",
+    "elbow_flex_joint",
+    "forearm_roll_joint",
+    "wrist_flex_joint",
+    "wrist_roll_joint",
+)
+
+#: Fetch in ManiSkill / ManiSkill-HAB with ``pd_joint_delta_pos``: native 13-D action
+#: [arm 7, gripper 1, head pan, head tilt, torso, base forward velocity, base yaw rate];
+#: whole-body 11-D action [arm 7, gripper 1 | torso 1, base 2] with the head held still (MS-HAB).
+FETCH = Embodiment(
+    name="fetch",
+    action_names=(*_ARM, "gripper", "torso_lift_joint", "base_forward", "base_yaw"),
+    manip_indices=tuple(range(8)),
+    mobile_indices=(8, 9, 10),
+    robot_action_names=(
+        *_ARM,
+        "gripper[0]",
+        "head_pan_joint",
+        "head_tilt_joint",
+        "torso_lift_joint",
+        "base[0]",
+        "base[1]",
+    ),
+    robot_action_source=(0, 1, 2, 3, 4, 5, 6, 7, None, None, 8, 9, 10),
+    virtual_joints=("root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"),
+    cameras=("fetch_head", "fetch_hand"),
+)
+
+_REGISTRY: dict[str, Embodiment] = {"fetch": FETCH}
+
+
+def register_embodiment(embodiment: Embodiment) -> None:
+    """Make ``embodiment`` available to :func:`get_embodiment` under its name."""
+    _REGISTRY[embodiment.name] = embodiment
+
+
+def get_embodiment(spec: str | Embodiment | Mapping[str, Any]) -> Embodiment:
+    """An embodiment from its registry name, a mapping of its fields, or itself."""
+    if isinstance(spec, Embodiment):
+        return spec
+    if isinstance(spec, Mapping):
+        return Embodiment.from_dict(spec)
+    try:
+        return _REGISTRY[spec]
+    except KeyError:
+        raise KeyError(
+            f"unknown embodiment {spec!r}; registered: {sorted(_REGISTRY)} "
+            "(or pass a mapping of Embodiment fields)"
+        ) from None

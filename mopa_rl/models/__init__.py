@@ -1,0 +1,1 @@
+"""MoPA model: Qwen3-VL backbone adapter, query banks, structured MoT decoder, policy."""

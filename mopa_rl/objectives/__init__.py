@@ -1,0 +1,1 @@
+"""Training objectives (TorchRL LossModules): coupled conditional flow matching."""
