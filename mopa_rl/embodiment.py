@@ -180,7 +180,9 @@ class Embodiment:
         names = {f.name for f in dataclasses.fields(cls) if f.init}
         unknown = sorted(set(data) - names)
         if unknown:
-            raise ValueError(f"unknown embodiment field(s) {unknown}; expected some of {sorted(names)}")
+            raise ValueError(
+                f"unknown embodiment field(s) {unknown}; expected some of {sorted(names)}"
+            )
         kwargs = {
             k: tuple(v) if isinstance(v, Sequence) and not isinstance(v, str) else v
             for k, v in data.items()

@@ -63,7 +63,9 @@ class NormStats:
         if missing:
             raise KeyError(f"{source}: normalization stats lack {missing}")
         return cls(
-            **{k: torch.tensor(data[k], dtype=torch.float32) for k in ("mean", "std", "q01", "q99")},
+            **{
+                k: torch.tensor(data[k], dtype=torch.float32) for k in ("mean", "std", "q01", "q99")
+            },
             count=int(data.get("count", 0)),
         )
 

@@ -65,7 +65,7 @@ ensure_python_packages() {
   want_stamp > "$STAMP"
 }
 
-vulkan_ok() { "$PY" -m mopa_rl.envs.vulkan --quiet >/dev/null 2>&1; }
+vulkan_ok() { "$PY" -c "from mopa_rl.envs.vulkan import main; raise SystemExit(main([\"--quiet\"]))" >/dev/null 2>&1; }
 
 # URIs of the machine's own Debian archive (not the security archive), from deb822 or one-line
 # sources; the backports entry reuses them so that mirrors and proxies keep working.
@@ -125,11 +125,11 @@ ensure_vulkan() {
   if [ "$id" = "debian" ] && [ "$ver" = "12" ]; then
     install_lavapipe_debian12
   else
-    "$PY" -m mopa_rl.envs.vulkan || true
+    "$PY" -c "from mopa_rl.envs.vulkan import main; raise SystemExit(main())" || true
     die "no SAPIEN-capable Vulkan driver on ${id:-unknown} ${ver}. Install your GPU's Vulkan driver, or
 Mesa >= 25 lavapipe (package mesa-vulkan-drivers) for CPU rendering, plus the Vulkan loader (libvulkan1); then rerun make setup"
   fi
-  vulkan_ok || { "$PY" -m mopa_rl.envs.vulkan || true; die "Vulkan still unusable after installing lavapipe (details above)"; }
+  vulkan_ok || { "$PY" -c "from mopa_rl.envs.vulkan import main; raise SystemExit(main())" || true; die "Vulkan still unusable after installing lavapipe (details above)"; }
   log "Vulkan: lavapipe installed, SAPIEN can render"
 }
 

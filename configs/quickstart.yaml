@@ -1,0 +1,12 @@
+# scripts/quickstart.py: a short rollout, saved as a camera strip and video.
+defaults:
+  - quickstart_schema
+  - env: pick_cube_fetch
+  - _self_
+
+hydra:
+  run:
+    dir: ${out}
+  output_subdir: .hydra
+  job:
+    chdir: false

@@ -1,0 +1,402 @@
+"""A TorchRL ``EnvBase`` over one ManiSkill3 env (one CPU env, or a batch of GPU envs).
+
+TorchRL's ``GymWrapper`` cannot wrap ManiSkill3 envs: it takes ``num_envs`` as the batch size and
+then the specs disagree with the data. :class:`ManiSkillEnv` is a dedicated wrapper instead:
+
+- batch size ``(num_envs,)``; partial resets through TorchRL's ``"_reset"`` mask map to ManiSkill's
+  ``reset(options={"env_idx": ...})``;
+- observations under TorchRL's VLA schema keys (:mod:`mopa_rl.keys`): the proprioceptive state
+  ``(B, D)``, camera images ``uint8 (B, 3, H, W)``, optional depth ``int16 (B, 1, H, W)``, the
+  language instruction, ``success``/``fail`` and every other check the task reports in ``info``;
+- actions are the embodiment's whole-body vector in ``[-1, 1]`` (Fetch: 11-D), expanded to the
+  controller's native vector (Fetch: 13-D ``pd_joint_delta_pos`` with the head held still);
+- every episode has a recorded seed (``"episode_seed"``): ``env.reset(seed=s)`` replays it. Seeds
+  come from a generator that :meth:`set_seed` seeds, or from ``reset(seed=...)`` (a keyword, not a
+  tensordict entry: TorchRL's batched envs pass the previous step's data into ``reset``, which
+  must not replay the finished episode). In a ``ParallelEnv``, pass
+  ``reset(list_of_kwargs=[{"seed": s0}, {"seed": s1}, ...])``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import NonTensorData, NonTensorStack, TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
+from torchrl.envs import EnvBase
+
+from mopa_rl.embodiment import Embodiment
+
+from .observations import StateComposer, StateLayout, camera_frames
+
+__all__ = ["OBS_MODES", "ManiSkillEnv"]
+
+#: mopa-rl observation modes -> ManiSkill obs modes.
+OBS_MODES: dict[str, str] = {"state": "state_dict", "rgb": "rgb", "rgbd": "rgb+depth"}
+# info entries that are bookkeeping, not task checks.
+_INFO_SKIP = frozenset({"elapsed_steps", "reconfigure", "success", "fail"})
+
+
+class ManiSkillEnv(EnvBase):
+    """TorchRL env over an already built ManiSkill3 gym env (see :func:`mopa_rl.envs.make_env`).
+
+    Args:
+        gym_env: the env returned by ``gym.make`` (ManiSkill's ``TimeLimitWrapper`` included).
+        embodiment: action/observation layout of the robot.
+        obs_mode: ``"state"``, ``"rgb"`` or ``"rgbd"`` (must match how ``gym_env`` was made).
+        env_id: name used in messages and metadata.
+        cameras: cameras to expose (default: the embodiment's).
+        instruction: language instruction; a string for all sub-envs, a sequence of ``num_envs``
+            strings, or ``None`` to read ``gym_env.unwrapped.instruction``.
+        ignore_terminations: end episodes only by truncation (``success``/``fail`` still reported).
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        gym_env: Any,
+        *,
+        embodiment: Embodiment,
+        obs_mode: str = "rgb",
+        env_id: str | None = None,
+        cameras: Sequence[str] | None = None,
+        instruction: str | Sequence[str] | None = None,
+        ignore_terminations: bool = False,
+    ) -> None:
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode must be one of {sorted(OBS_MODES)}, got {obs_mode!r}")
+        base = gym_env.unwrapped
+        num_envs = int(base.num_envs)
+        device = torch.device(base.device)
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self._env = gym_env
+        self._base = base
+        self.env_id = (
+            env_id or getattr(getattr(base, "spec", None), "id", None) or type(base).__name__
+        )
+        self.embodiment = embodiment
+        self.obs_mode = obs_mode
+        self.num_envs = num_envs
+        self.ignore_terminations = ignore_terminations
+        self.cameras = tuple(cameras if cameras is not None else embodiment.cameras)
+        self._check_controller()
+        obs_shapes = _space_shapes(base.observation_space)
+        self._check_cameras(obs_shapes)
+        joint_names = [j.name for j in base.agent.robot.active_joints]
+        self._state = StateComposer(obs_shapes, joint_names, embodiment)
+        self.max_episode_steps = _max_episode_steps(gym_env)
+        self._instruction = self._make_instruction(instruction)
+        info = base.get_info()
+        self._info_keys = tuple(
+            k
+            for k, v in info.items()
+            if k not in _INFO_SKIP and torch.is_tensor(v) and v.shape == (num_envs,)
+        )
+        self._has_fail = "fail" in info
+        self._no_fail = torch.zeros(num_envs, dtype=torch.bool, device=device)
+        self._make_specs(obs_shapes, info)
+        self._seed_rng = np.random.default_rng()
+        self._episode_seed = torch.zeros(num_envs, dtype=torch.int64)
+
+    # -- public metadata ----------------------------------------------------------------------
+    @property
+    def state_layout(self) -> StateLayout:
+        """Which slice of ``("observation", "state")`` holds which observation entry."""
+        return self._state.layout
+
+    @property
+    def instruction(self) -> list[str]:
+        """The language instruction of each sub-env."""
+        data = self._instruction
+        return (
+            list(data.tolist()) if isinstance(data, NonTensorStack) else [data.data] * self.num_envs
+        )
+
+    @property
+    def gym_env(self) -> Any:
+        """The wrapped ManiSkill gym env."""
+        return self._env
+
+    def render(self) -> torch.Tensor:
+        """Frames of the env's render camera ``uint8 (B, H, W, 3)`` (needs ``render_mode``)."""
+        frames = self._env.render()
+        if frames.ndim == 3:
+            frames = frames.unsqueeze(0)
+        return frames
+
+    # -- construction helpers -----------------------------------------------------------------
+    def _check_controller(self) -> None:
+        """The embodiment's native action layout must match the simulator's controller."""
+        names = _controller_action_names(self._base.agent)
+        if tuple(names) != self.embodiment.robot_action_names:
+            raise ValueError(
+                f"env {self.env_id!r}: the controller's action entries are {names}, but embodiment "
+                f"{self.embodiment.name!r} expects {list(self.embodiment.robot_action_names)} "
+                f"(control mode {self.embodiment.control_mode!r})"
+            )
+
+    def _check_cameras(self, obs_shapes: Mapping[str, Any]) -> None:
+        if self.obs_mode == "state":
+            return
+        available = sorted(obs_shapes.get("sensor_data", {}))
+        missing = [c for c in self.cameras if c not in available]
+        if missing:
+            raise ValueError(
+                f"env {self.env_id!r} has no camera(s) {missing}; available: {available}"
+            )
+
+    def _make_instruction(
+        self, instruction: str | Sequence[str] | None
+    ) -> NonTensorData | NonTensorStack:
+        if instruction is None:
+            instruction = getattr(self._base, "instruction", None) or _default_instruction(
+                self.env_id
+            )
+        if isinstance(instruction, str):
+            return NonTensorData(instruction, batch_size=self.batch_size, device=self.device)
+        instruction = list(instruction)
+        if len(instruction) != self.num_envs:
+            raise ValueError(
+                f"env {self.env_id!r}: got {len(instruction)} instructions for {self.num_envs} envs"
+            )
+        return NonTensorStack(*[NonTensorData(s, device=self.device) for s in instruction])
+
+    def _make_specs(self, obs_shapes: Mapping[str, Any], info: Mapping[str, torch.Tensor]) -> None:
+        B = self.batch_size
+        obs = Composite(
+            state=Unbounded(shape=(*B, self.state_layout.dim), dtype=torch.float32),
+            shape=B,
+        )
+        if self.obs_mode != "state":
+            images, depths = Composite(shape=B), Composite(shape=B)
+            for cam in self.cameras:
+                h, w = obs_shapes["sensor_data"][cam]["rgb"][1:3]
+                images[cam] = Bounded(0, 255, shape=(*B, 3, h, w), dtype=torch.uint8)
+                if self.obs_mode == "rgbd":
+                    depths[cam] = Unbounded(shape=(*B, 1, h, w), dtype=torch.int16)
+            obs["image"] = images
+            if self.obs_mode == "rgbd":
+                obs["depth"] = depths
+        flag = Categorical(2, shape=(*B, 1), dtype=torch.bool)
+        info_spec = Composite(shape=B)
+        for k in self._info_keys:
+            info_spec[k] = _info_leaf_spec(info[k], B)
+        self.observation_spec = Composite(
+            observation=obs,
+            language_instruction=NonTensor(shape=B, example_data="pick up the apple"),
+            episode_seed=Unbounded(shape=B, dtype=torch.int64),
+            success=flag.clone(),
+            fail=flag.clone(),
+            info=info_spec,
+            shape=B,
+        )
+        self.action_spec = Bounded(
+            -1.0, 1.0, shape=(*B, self.embodiment.action_dim), dtype=torch.float32
+        )
+        self.reward_spec = Unbounded(shape=(*B, 1), dtype=torch.float32)
+        self.done_spec = Composite(
+            done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=B
+        )
+
+    # -- EnvBase API --------------------------------------------------------------------------
+    def _set_seed(self, seed: int | None) -> None:
+        self._seed_rng = np.random.default_rng(seed)
+
+    def _reset(
+        self,
+        tensordict: TensorDictBase | None = None,
+        *,
+        seed: int | Sequence[int] | torch.Tensor | None = None,
+        **kwargs: Any,
+    ) -> TensorDictBase:
+        """Reset the sub-envs flagged by ``"_reset"`` (all when absent).
+
+        Args:
+            seed: episode seed(s) for the sub-envs being reset, in order (an int when one is);
+                ``None`` draws them from the generator :meth:`set_seed` seeded.
+        """
+        env_idx = self._reset_indices(tensordict)
+        seeds = self._draw_seeds(seed, env_idx)
+        self._episode_seed[env_idx] = seeds
+        full = self._episode_seed.tolist()
+        options: dict[str, Any] = {}
+        if len(env_idx) != self.num_envs:
+            options["env_idx"] = env_idx.to(self._base.device)
+        # ManiSkill takes one seed per sub-env; with a partial reset the others keep theirs.
+        seed = full[0] if self.num_envs == 1 else full
+        obs, info = self._env.reset(seed=seed, options=options)
+        zeros = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
+        return self._observation_td(
+            obs, info, done=zeros, terminated=zeros.clone(), truncated=zeros.clone()
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = self._checked_action(tensordict.get("action", None))
+        robot_action = self.embodiment.to_robot_action(action.clamp(-1.0, 1.0))
+        obs, reward, terminated, truncated, info = self._env.step(robot_action)
+        B, dev = self.batch_size, self.device
+        terminated = _as_flag(terminated, B, dev)
+        if self.ignore_terminations:
+            terminated = torch.zeros_like(terminated)
+        truncated = _as_flag(truncated, B, dev)
+        return self._observation_td(
+            obs,
+            info,
+            reward=torch.as_tensor(reward, device=dev, dtype=torch.float32).view(*B, 1),
+            terminated=terminated,
+            truncated=truncated,
+            done=terminated | truncated,
+        )
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        if getattr(self, "_env", None) is not None:
+            self._env.close()
+        super().close(raise_if_closed=raise_if_closed)
+
+    # -- step/reset helpers -------------------------------------------------------------------
+    def _reset_indices(self, tensordict: TensorDictBase | None) -> torch.Tensor:
+        mask = tensordict.get("_reset", None) if tensordict is not None else None
+        if mask is None:
+            return torch.arange(self.num_envs)
+        return mask.reshape(self.num_envs).nonzero().squeeze(-1).cpu()
+
+    def _draw_seeds(self, seed: Any, env_idx: torch.Tensor) -> torch.Tensor:
+        if seed is None:
+            return torch.as_tensor(
+                self._seed_rng.integers(0, 2**31, size=len(env_idx)), dtype=torch.int64
+            )
+        seeds = torch.as_tensor(seed, dtype=torch.int64).reshape(-1).cpu()
+        if len(seeds) != len(env_idx):
+            raise ValueError(
+                f"env {self.env_id!r}: reset(seed=...) got {len(seeds)} seed(s) for {len(env_idx)} "
+                "sub-env(s) being reset"
+            )
+        if (seeds < 0).any() or (seeds >= 2**31).any():
+            raise ValueError(f"episode seeds must lie in [0, 2**31), got {seeds.tolist()}")
+        return seeds
+
+    def _checked_action(self, action: torch.Tensor | None) -> torch.Tensor:
+        """Refuse bad actions before anything reaches the simulator."""
+        expected = (*self.batch_size, self.embodiment.action_dim)
+        if action is None:
+            raise KeyError(f"env {self.env_id!r}: the input tensordict has no 'action' entry")
+        if not torch.is_tensor(action):
+            raise TypeError(
+                f"env {self.env_id!r}: 'action' must be a tensor, got {type(action).__name__}"
+            )
+        if tuple(action.shape) != expected:
+            raise ValueError(
+                f"env {self.env_id!r}: 'action' has shape {tuple(action.shape)}, expected {expected} "
+                f"(whole-body {self.embodiment.name} action: {list(self.embodiment.action_names)})"
+            )
+        if not action.is_floating_point():
+            raise TypeError(
+                f"env {self.env_id!r}: 'action' must be floating point, got {action.dtype}"
+            )
+        if not torch.isfinite(action).all():
+            bad = (~torch.isfinite(action)).nonzero().tolist()
+            raise ValueError(
+                f"env {self.env_id!r}: 'action' has NaN/inf at (env, dim) {bad}; the env was not stepped"
+            )
+        return action.to(device=self.device, dtype=torch.float32)
+
+    def _observation_td(
+        self, obs: Mapping[str, Any], info: Mapping[str, Any], **extra: torch.Tensor
+    ) -> TensorDict:
+        # Hot path (every step): tensors come from ManiSkill with the right batch size and device,
+        # and the specs are verified by check_env_specs in the tests, so the unchecked
+        # constructor is safe here and several times cheaper than TensorDict(...).
+        B, dev = self.batch_size, self.device
+        new = TensorDict._new_unsafe
+        observation = {"state": self._state(obs).to(dev)}
+        if self.obs_mode != "state":
+            sensors = obs["sensor_data"]
+            observation["image"] = new(
+                {c: camera_frames(sensors, c, "rgb").to(dev) for c in self.cameras},
+                batch_size=B,
+                device=dev,
+            )
+            if self.obs_mode == "rgbd":
+                observation["depth"] = new(
+                    {c: camera_frames(sensors, c, "depth").to(dev) for c in self.cameras},
+                    batch_size=B,
+                    device=dev,
+                )
+        fail = info["fail"] if self._has_fail else self._no_fail
+        return new(
+            {
+                "observation": new(observation, batch_size=B, device=dev),
+                "episode_seed": self._episode_seed.to(dev, copy=True),
+                "success": _as_flag(info["success"], B, dev),
+                "fail": _as_flag(fail, B, dev),
+                "info": new(
+                    {k: _info_leaf(info[k], B, dev) for k in self._info_keys},
+                    batch_size=B,
+                    device=dev,
+                ),
+                "language_instruction": self._instruction,
+                **extra,
+            },
+            batch_size=B,
+            device=dev,
+        )
+
+
+# -- module helpers ---------------------------------------------------------------------------
+def _space_shapes(space: Any) -> dict[str, Any]:
+    """Nested dict of shapes from a (batched) gymnasium Dict space."""
+    if hasattr(space, "spaces") and isinstance(space.spaces, Mapping):
+        return {k: _space_shapes(v) for k, v in space.spaces.items()}
+    return tuple(space.shape)
+
+
+def _controller_action_names(agent: Any) -> list[str]:
+    """Names of the native action entries: joint names where a controller drives one joint per
+    entry, ``"<controller>[i]"`` otherwise (mimic grippers, base velocity controllers)."""
+    controller = agent.controller
+    subs = getattr(controller, "controllers", None) or {
+        controller.config.__class__.__name__: controller
+    }
+    names: list[str] = []
+    for cname, sub in subs.items():
+        n = int(np.prod(sub.single_action_space.shape))
+        joints = [j.name for j in sub.joints]
+        names += joints if len(joints) == n else [f"{cname}[{i}]" for i in range(n)]
+    return names
+
+
+def _max_episode_steps(gym_env: Any) -> int | None:
+    env = gym_env
+    while env is not None:
+        steps = getattr(env, "_max_episode_steps", None)
+        if steps is not None:
+            return int(steps)
+        env = getattr(env, "env", None)
+    return None
+
+
+def _default_instruction(env_id: str | None) -> str:
+    name = (env_id or "task").split("-v")[0]
+    words = "".join(f" {c.lower()}" if c.isupper() else c for c in name).strip()
+    return f"complete the task: {words}"
+
+
+def _as_flag(x: Any, batch_size: torch.Size, device: torch.device) -> torch.Tensor:
+    """``(B,)`` flags of any dtype -> bool ``(B, 1)``, a fresh tensor (outputs must not alias)."""
+    x = torch.as_tensor(x, device=device)
+    return (x if x.dtype == torch.bool else x != 0).reshape(*batch_size, 1).clone()
+
+
+def _info_leaf(x: torch.Tensor, batch_size: torch.Size, device: torch.device) -> torch.Tensor:
+    dtype = torch.bool if x.dtype == torch.bool else torch.float32
+    return x.to(device=device, dtype=dtype).reshape(*batch_size, 1)
+
+
+def _info_leaf_spec(x: torch.Tensor, batch_size: torch.Size) -> Any:
+    if x.dtype == torch.bool:
+        return Categorical(2, shape=(*batch_size, 1), dtype=torch.bool)
+    return Unbounded(shape=(*batch_size, 1), dtype=torch.float32)
