@@ -1,1 +1,27 @@
-"""MoPA model: Qwen3-VL backbone adapter, query banks, structured MoT decoder, policy."""
+"""MoPA model: Qwen3-VL backbone adapter, query banks, structured MoT decoder, policy.
+
+Entry points: :func:`make_policy` (config -> policy), :func:`load_policy` /
+:meth:`MoPAPolicy.load` (checkpoint directory -> policy), :func:`make_chunk_executor`
+(receding-horizon execution of chunks), :class:`MoTDecoder` (the decoder alone).
+Hydra users call :func:`register_configs` before composing ``configs/model/*.yaml``.
+"""
+
+from mopa_rl.models.checkpoint import load_policy, save_policy
+from mopa_rl.models.chunking import make_chunk_executor
+from mopa_rl.models.config import BackboneConfig, DecoderConfig, PolicyConfig, register_configs
+from mopa_rl.models.factory import make_policy
+from mopa_rl.models.mot import MoTDecoder
+from mopa_rl.models.policy import MoPAPolicy
+
+__all__ = [
+    "BackboneConfig",
+    "DecoderConfig",
+    "MoPAPolicy",
+    "MoTDecoder",
+    "PolicyConfig",
+    "load_policy",
+    "make_chunk_executor",
+    "make_policy",
+    "register_configs",
+    "save_policy",
+]

@@ -1,0 +1,36 @@
+"""Chunk execution: run the first ``n_exec`` actions of each chunk, then replan.
+
+TorchRL's :class:`~torchrl.modules.MultiStepActorWrapper` does exactly this (receding horizon
+through ``replan_interval``): it calls the policy when ``"is_init"`` is set or when ``n_exec``
+actions of the cached chunk have been used, and otherwise writes the next cached action to
+``"action"`` without touching the policy. The env must carry an
+:class:`~torchrl.envs.transforms.InitTracker` (``"is_init"``).
+"""
+
+from __future__ import annotations
+
+from torchrl.modules import MultiStepActorWrapper
+
+from mopa_rl.keys import ACTION_CHUNK_KEY, ACTION_KEY
+from mopa_rl.models.policy import MoPAPolicy
+
+__all__ = ["make_chunk_executor"]
+
+
+def make_chunk_executor(policy: MoPAPolicy, n_exec: int | None = None) -> MultiStepActorWrapper:
+    """Wrap ``policy`` so each env step consumes one action of its current chunk.
+
+    Args:
+        policy: the policy (writes ``("vla_action", "chunk")`` ``(B, H, A)``).
+        n_exec: actions executed per chunk; ``policy.cfg.n_exec`` (2 of H = 4) by default.
+    """
+    n_exec = policy.cfg.n_exec if n_exec is None else n_exec
+    if not 1 <= n_exec <= policy.chunk_size:
+        raise ValueError(f"n_exec must be in [1, H={policy.chunk_size}], got {n_exec}")
+    return MultiStepActorWrapper(
+        policy,
+        n_steps=policy.chunk_size,
+        chunk_keys=[ACTION_CHUNK_KEY],
+        action_keys=[ACTION_KEY],
+        replan_interval=n_exec,
+    )
