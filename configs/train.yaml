@@ -1,0 +1,19 @@
+# scripts/train.py: imitation training (schema: mopa_rl.train.config.TrainConfig).
+defaults:
+  - train_schema
+  - model: tiny
+  - data: train
+  - optim: adamw
+  - _self_
+  - experiment: null
+
+out: ???
+resume: false
+suite: MiniHAB-SetTable
+
+hydra:
+  run:
+    dir: ${out}
+  output_subdir: .hydra
+  job:
+    chdir: false

@@ -1,0 +1,1 @@
+"""Imitation training: schedules, checkpoints, distributed set-up and the training loop."""

@@ -1,0 +1,115 @@
+"""``make_*`` factories of the training run: buffer, policy, loss, optimizer, EMA, logger."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+from mopa_rl.data import DemoReplayBuffer, make_demo_buffer
+from mopa_rl.models import MoPAPolicy, make_policy
+from mopa_rl.objectives import CoupledFlowMatchingLoss
+
+from .config import OptimConfig, TrainConfig, TrainDataConfig
+from .distributed import DistContext
+
+__all__ = ["make_ema", "make_logger", "make_optimizer", "make_train_buffer", "make_train_policy"]
+
+
+def demo_paths(cfg: TrainDataConfig) -> list[str]:
+    """``data.paths`` plus ``data.dir``; an empty list is an error that says what to pass."""
+    paths = list(cfg.paths)
+    if cfg.dir is not None:
+        if not Path(cfg.dir).is_dir():
+            raise FileNotFoundError(f"data.dir={cfg.dir!r} is not a directory")
+        paths.append(cfg.dir)
+    if not paths:
+        raise ValueError(
+            "no demonstrations: set data.dir=DIR (a folder of .h5 files) or data.paths=[...]"
+        )
+    return paths
+
+
+def make_train_buffer(
+    cfg: TrainDataConfig, ctx: DistContext, *, progress: bool = True
+) -> DemoReplayBuffer:
+    """The demo buffer; each rank draws its own stream (seed + rank)."""
+    kwargs = {k: v for k, v in asdict(cfg).items() if k not in ("dir", "paths")}
+    kwargs.update(
+        paths=demo_paths(cfg), seed=cfg.seed + ctx.rank, progress=progress and ctx.is_main
+    )
+    if ctx.distributed and not ctx.is_main:
+        # Rank 0 converts (and caches) first; the others then open the finished cache entry.
+        torch.distributed.barrier()
+        return make_demo_buffer(**kwargs)
+    buffer = make_demo_buffer(**kwargs)
+    if ctx.distributed:
+        torch.distributed.barrier()
+    return buffer
+
+
+def make_train_policy(cfg: TrainConfig, buffer: DemoReplayBuffer, ctx: DistContext) -> MoPAPolicy:
+    """The policy, with the buffer's normalization statistics, on this rank's device."""
+    policy = make_policy(cfg.model, norm_stats=buffer.norm_stats)
+    state_dim = buffer.meta.state_dim
+    if state_dim != cfg.model.state_dim:
+        raise ValueError(
+            f"model.state_dim={cfg.model.state_dim} but the demos' state has {state_dim} entries"
+        )
+    return policy.to(ctx.device)
+
+
+def make_loss(policy: MoPAPolicy, seed: int, device: torch.device) -> CoupledFlowMatchingLoss:
+    """The coupled flow-matching loss with its own generator (saved in checkpoints)."""
+    gen = torch.Generator(device=device).manual_seed(seed)
+    return CoupledFlowMatchingLoss(policy, generator=gen)
+
+
+def _is_backbone(name: str) -> bool:
+    return name.startswith("perception.backbone.")
+
+
+def make_optimizer(policy: nn.Module, cfg: OptimConfig) -> torch.optim.AdamW:
+    """AdamW with four groups: {backbone, rest} x {decayed matrices, undecayed vectors}."""
+    groups: dict[tuple[bool, bool], list[nn.Parameter]] = {}
+    for name, p in policy.named_parameters():
+        if p.requires_grad:
+            groups.setdefault((_is_backbone(name), p.ndim >= 2), []).append(p)
+    backbone_lr = cfg.backbone_lr if cfg.backbone_lr is not None else cfg.lr
+    param_groups = [
+        {
+            "params": params,
+            "lr": backbone_lr if is_bb else cfg.lr,
+            "weight_decay": cfg.weight_decay if decayed else 0.0,
+        }
+        for (is_bb, decayed), params in sorted(groups.items())
+    ]
+    if not param_groups:
+        raise ValueError("the policy has no trainable parameters (is the whole model frozen?)")
+    return torch.optim.AdamW(param_groups, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps)
+
+
+def make_ema(policy: nn.Module, decay: float | None) -> AveragedModel | None:
+    """EMA of the weights and buffers (``None`` when ``decay`` is None)."""
+    if decay is None:
+        return None
+    if not 0.0 < decay < 1.0:
+        raise ValueError(f"optim.ema_decay must be in (0, 1), got {decay}")
+    return AveragedModel(policy, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
+
+
+def make_logger(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None) -> Any:
+    """A TorchRL logger in ``<run>/logs`` (resumed from ``state`` when continuing a run)."""
+    from torchrl.record.loggers import get_logger
+
+    backend = cfg.logger.backend
+    if backend not in ("csv", "tensorboard", "wandb"):
+        raise ValueError(f"logger.backend must be csv|tensorboard|wandb, got {backend!r}")
+    kwargs: dict[str, Any] = {}
+    if backend == "wandb":
+        kwargs["wandb_kwargs"] = {"project": cfg.logger.project, "dir": str(run_dir)}
+    return get_logger(backend, str(run_dir / "logs"), run_dir.name, state_dict=state, **kwargs)

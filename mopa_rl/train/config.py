@@ -1,0 +1,125 @@
+"""Structured configs of ``scripts/train.py`` (Hydra): a typo in any override fails at start-up.
+
+Groups: ``model`` (:class:`~mopa_rl.models.config.PolicyConfig`, ``configs/model/``), ``data``
+(:class:`TrainDataConfig`, ``configs/data/``), ``optim`` (:class:`OptimConfig`,
+``configs/optim/``), ``experiment`` (presets over everything, ``configs/experiment/``). Optimizer
+settings live apart from the model, as they should.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from omegaconf import MISSING
+
+from mopa_rl.data.config import DemoBufferConfig
+from mopa_rl.models.config import PolicyConfig
+
+__all__ = [
+    "EvalDuringTrainingConfig",
+    "LoggerConfig",
+    "OptimConfig",
+    "TrainConfig",
+    "TrainDataConfig",
+    "TrainLoopConfig",
+    "register_train_configs",
+]
+
+
+@dataclass
+class OptimConfig:
+    """AdamW with linear warmup and cosine decay (the paper: AdamW, cosine decay)."""
+
+    lr: float = 1e-4
+    """Peak learning rate of the action head and query banks."""
+    backbone_lr: float | None = None
+    """Peak learning rate of the Qwen3-VL backbone (null: same as lr)."""
+    weight_decay: float = 0.01
+    """Decoupled weight decay, applied to matrices only (not to norms, biases or 1-D tensors)."""
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.95])
+    eps: float = 1e-8
+    warmup_steps: int = 1000
+    min_lr_ratio: float = 0.05
+    """Cosine floor as a fraction of the peak."""
+    grad_clip: float = 1.0
+    """Max global gradient norm (0 disables clipping)."""
+    ema_decay: float | None = None
+    """EMA of the weights (e.g. 0.999); null disables it."""
+
+
+@dataclass
+class TrainDataConfig(DemoBufferConfig):
+    """The demo buffer, plus ``dir``: a folder of demo files (``scripts/make_demos.py`` output)."""
+
+    paths: list[str] = field(default_factory=list)
+    dir: str | None = None
+    """Folder of ``.h5`` demo files (added to ``paths``)."""
+
+
+@dataclass
+class TrainLoopConfig:
+    steps: int = 100_000
+    """Optimizer steps (the paper: 100k)."""
+    checkpoint_every: int = 5000
+    """Checkpoint period in steps (a checkpoint is also written at the end)."""
+    keep_last: int = 2
+    """Checkpoints kept on disk."""
+    log_every: int = 50
+    seed: int = 0
+    device: str = "auto"
+    """auto (GPU when present) | cpu | cuda."""
+    amp: str = "auto"
+    """auto (bf16 autocast on GPU, none on CPU) | bf16 | none."""
+    distributed: str = "ddp"
+    """ddp | fsdp (under torchrun; ignored for a single process)."""
+    threads: int = 0
+    """torch intra-op threads (0: torch's default)."""
+    progress: bool = True
+
+
+@dataclass
+class EvalDuringTrainingConfig:
+    """Periodic evaluation in the simulator while training (0 disables it)."""
+
+    every: int = 0
+    episodes: int = 5
+    """Episodes per skill (one run)."""
+    workers: int = 1
+    max_steps: int = 200
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = "csv"
+    """csv | tensorboard | wandb (TorchRL loggers)."""
+    project: str = "mopa-rl"
+    """wandb project."""
+
+
+@dataclass
+class TrainConfig:
+    model: PolicyConfig = field(default_factory=PolicyConfig)
+    data: TrainDataConfig = field(default_factory=TrainDataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    train: TrainLoopConfig = field(default_factory=TrainLoopConfig)
+    eval: EvalDuringTrainingConfig = field(default_factory=EvalDuringTrainingConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    suite: str = "MiniHAB-SetTable"
+    """Suite evaluated during training (one policy per suite, as in the paper)."""
+    out: str = MISSING
+    """Run directory (checkpoints/, logs/, eval/)."""
+    resume: bool = False
+    """Continue from out/checkpoints/last."""
+
+
+def register_train_configs() -> None:
+    """Register every schema the training config composes (idempotent)."""
+    from hydra.core.config_store import ConfigStore
+
+    from mopa_rl.models.config import register_configs as register_model
+
+    register_model()
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConfig)
+    cs.store(group="data", name="train_data_schema", node=TrainDataConfig)
+    cs.store(group="optim", name="optim_schema", node=OptimConfig)

@@ -1,0 +1,71 @@
+"""The paper's aggregation: mean/std over runs per skill, macro-average over skills."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mopa_rl.eval.report import EpisodeResult, markdown_table, summarize, write_report
+
+
+def _results() -> list[EpisodeResult]:
+    # skill A: runs succeed 3/4, 2/4, 4/4; skill B: 0/2, 1/2, 2/2
+    out = []
+    for run, wins in enumerate([3, 2, 4]):
+        out += [
+            EpisodeResult("MiniHAB-PickApple-v0", run, 100 * run + i, i < wins, 10)
+            for i in range(4)
+        ]
+    for run, wins in enumerate([0, 1, 2]):
+        out += [
+            EpisodeResult("MiniHAB-PlaceBowl-v0", run, 100 * run + i, i < wins, 10)
+            for i in range(2)
+        ]
+    return out
+
+
+def test_summary_matches_numpy() -> None:
+    rep = summarize("mopa", _results())
+    a, b = rep.skills
+    np.testing.assert_allclose(a.runs, [75.0, 50.0, 100.0])
+    assert a.mean == pytest.approx(np.mean([75, 50, 100])) and a.std == pytest.approx(
+        np.std([75, 50, 100])
+    )
+    assert b.mean == pytest.approx(50.0) and b.std == pytest.approx(np.std([0, 50, 100]))
+    assert rep.mean == pytest.approx((a.mean + b.mean) / 2)  # macro-average over skills
+    assert (a.episodes, b.episodes) == (12, 6)
+
+
+def test_missing_skill_is_an_error_not_a_silent_gap() -> None:
+    with pytest.raises(ValueError, match="no evaluated episodes for skill"):
+        summarize("mopa", _results(), skills=["MiniHAB-PickApple-v0", "MiniHAB-OpenFridge-v0"])
+
+
+def test_write_report_files(tmp_path: Path) -> None:
+    reps = [
+        summarize("mopa", _results()),
+        summarize("expert", [EpisodeResult(r.skill, r.run, r.seed, True, 5) for r in _results()]),
+    ]
+    paths = write_report(tmp_path, reps, _results(), {"protocol": {"runs": 3}})
+    data = json.loads(paths["json"].read_text())
+    assert data["name"] == "mopa" and data["mean"] == pytest.approx(reps[0].mean)
+    assert set(data["skills"]) == {"MiniHAB-PickApple-v0", "MiniHAB-PlaceBowl-v0"}
+    assert [r["name"] for r in data["rows"]] == ["mopa", "expert"] and data["protocol"] == {
+        "runs": 3
+    }
+    rows = list(csv.DictReader(paths["csv"].open()))
+    assert {r["method"] for r in rows} == {"mopa", "expert"} and rows[-1]["skill"] == "MEAN"
+    assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(paths["episodes"].read_text().splitlines()) == len(_results())
+    assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_markdown_has_the_paper_layout() -> None:
+    table = markdown_table([summarize("mopa", _results())])
+    head, _, row = table.splitlines()
+    assert head == "| Method | PickApple | PlaceBowl | Mean |"
+    assert row.startswith("| mopa | 75.0 ± 20.4 | 50.0 ± 40.8 | 62.5 |")
