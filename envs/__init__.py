@@ -1,7 +1,8 @@
 """The simulator layer, installed as ``mopa_rl.envs``: everything that imports ManiSkill/SAPIEN.
 
 ``make_env(env_id, num_envs=1, obs_mode="rgb", ...)`` returns a TorchRL :class:`ManiSkillEnv` for
-ManiSkill's built-in Fetch tasks, MiniHAB and MS-HAB.
+ManiSkill's built-in Fetch tasks, MiniHAB and MS-HAB; ``make_expert(env)`` the privileged
+feedback expert of a MiniHAB env (a TensorDict module writing ``"action"``).
 """
 
 # Must run before anything imports mani_skill: it fixes ManiSkill's asset folder.
@@ -12,10 +13,15 @@ from .mshab import MSHAB_ENV_IDS, make_mshab_gym_env
 from .observations import StateLayout
 from .vulkan import VulkanUnavailableError, probe_render_device
 
+# Registers the MiniHAB skill ids with ManiSkill (mopa_rl.envs.minihab.SUITES lists them).
+from . import minihab  # noqa: F401  isort: skip
+from .minihab.experts import MiniHABExpert, make_expert  # isort: skip
+
 __all__ = [
     "MSHAB_ENV_IDS",
     "OBS_MODES",
     "ManiSkillEnv",
+    "MiniHABExpert",
     "MissingAssetsError",
     "StateLayout",
     "VulkanUnavailableError",
@@ -23,6 +29,7 @@ __all__ = [
     "default_asset_dir",
     "list_env_ids",
     "make_env",
+    "make_expert",
     "make_mshab_gym_env",
     "probe_render_device",
     "resolve_backends",

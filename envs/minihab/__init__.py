@@ -1,1 +1,31 @@
-"""MiniHAB: a download-free household suite mirroring ManiSkill-HAB (Fetch, cameras, 42-D state, 11-D actions)."""
+"""MiniHAB: a download-free household suite mirroring ManiSkill-HAB (Fetch, cameras, 42-D state, 11-D actions).
+
+Importing this package registers the skill env ids with ManiSkill (``MiniHAB-PickApple-v0``,
+``MiniHAB-PickBowl-v0``, ``MiniHAB-PlaceApple-v0``, ``MiniHAB-PlaceBowl-v0``); ``SUITES`` lists
+them per suite. Build one with :func:`mopa_rl.envs.make_env` and label any of its states with
+:func:`make_expert` (or, inside worker processes, the :class:`ExpertLabel` transform).
+"""
+
+from .suites import MAX_EPISODE_STEPS, SKILLS, SUITES, SkillSpec, suite_skills  # isort: skip
+from .env import MiniHABEnv
+from .expert_label import EXPERT_ACTION_KEY, ExpertLabel
+from .experts import MiniHABExpert, make_expert
+from .skills import SKILL_ENVS, PickAppleEnv, PickBowlEnv, PlaceAppleEnv, PlaceBowlEnv
+
+__all__ = [
+    "EXPERT_ACTION_KEY",
+    "MAX_EPISODE_STEPS",
+    "SKILLS",
+    "SKILL_ENVS",
+    "SUITES",
+    "ExpertLabel",
+    "MiniHABEnv",
+    "MiniHABExpert",
+    "PickAppleEnv",
+    "PickBowlEnv",
+    "PlaceAppleEnv",
+    "PlaceBowlEnv",
+    "SkillSpec",
+    "make_expert",
+    "suite_skills",
+]

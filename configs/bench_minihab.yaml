@@ -1,0 +1,11 @@
+# scripts/bench_minihab.py: MiniHAB expert success and demo throughput.
+defaults:
+  - bench_minihab_schema
+  - _self_
+
+hydra:
+  run:
+    dir: ${out}
+  output_subdir: .hydra
+  job:
+    chdir: false

@@ -1,0 +1,7 @@
+# MiniHAB PickApple (download-free household skill, see envs/minihab): Fetch, MS-HAB's 42-D state.
+defaults:
+  - schema
+  - _self_
+
+env_id: MiniHAB-PickApple-v0
+obs_mode: rgb

@@ -1,0 +1,7 @@
+# MiniHAB PlaceBowl (download-free household skill, see envs/minihab): Fetch, MS-HAB's 42-D state.
+defaults:
+  - schema
+  - _self_
+
+env_id: MiniHAB-PlaceBowl-v0
+obs_mode: rgb

@@ -1,0 +1,238 @@
+"""Generate MiniHAB demonstrations with the privileged experts, in worker processes, resumably.
+
+Per skill, seeds ``seed, seed + 1, ...`` (offsets into :data:`mopa_rl.splits.DEMO_SEEDS`) are tried
+in order until ``episodes_per_skill`` episodes succeed; only successful ones are kept, written in seed
+order (so the files do not depend on the number of workers) through
+:class:`mopa_rl.data.MSHABTrajectoryWriter` to ``out/<skill>.h5`` + ``.json``.
+
+Crash safety: the writer commits every ``commit_every`` successful episodes (a kill loses at most
+those); right after each commit ``out/<skill>.progress.json`` records the failed seeds, written
+atomically. A rerun skips the committed successes and recorded failures and continues; a finished
+skill is skipped. ``out/summary.json`` lists per skill the attempted, successful and failed seeds.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mopa_rl.data.mshab_writer import MSHABTrajectoryWriter
+from mopa_rl.splits import demo_seeds
+
+from .recording import EpisodeRecord, env_info, make_recording_env, record_episode
+from .suites import SKILLS
+
+__all__ = ["DemoJob", "generate_demos"]
+
+
+@dataclass(frozen=True)
+class DemoJob:
+    """What to generate (see :func:`generate_demos`)."""
+
+    skills: tuple[str, ...]
+    episodes_per_skill: int
+    seed: int
+    out: Path
+    workers: int = 1
+    obs_mode: str = "rgb"
+    render_backend: str = "cpu"
+    image_size: int | None = None
+    commit_every: int = 10
+    max_attempts_factor: float = 2.0
+    progress: bool = True
+
+
+# -- worker side (module level: spawned workers import this module) ------------------------------
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(obs_mode: str, render_backend: str, image_size: int | None) -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one simulation per core; extra threads only contend
+    _WORKER.update(settings=(obs_mode, render_backend, image_size), skill=None, env=None)
+
+
+def _worker_episode(skill: str, seed: int) -> EpisodeRecord:
+    from .experts import make_expert
+
+    if _WORKER.get("skill") != skill:  # one env per worker: close the previous skill's
+        if _WORKER.get("env") is not None:
+            _WORKER["env"].close()
+        env = make_recording_env(skill, *_WORKER["settings"])
+        _WORKER.update(skill=skill, env=env, expert=make_expert(env))
+    return record_episode(_WORKER["env"], _WORKER["expert"], seed)
+
+
+class _Runner:
+    """Runs episodes in ``workers`` spawned processes, or inline for one worker."""
+
+    def __init__(self, job: DemoJob) -> None:
+        args = (job.obs_mode, job.render_backend, job.image_size)
+        self.pool = None
+        if job.workers > 1:
+            self.pool = ProcessPoolExecutor(
+                job.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker,
+                initargs=args,
+            )
+        else:
+            _init_worker(*args)
+
+    def submit(self, skill: str, seed: int) -> Future:
+        if self.pool is not None:
+            return self.pool.submit(_worker_episode, skill, seed)
+        future: Future = Future()
+        future.set_result(_worker_episode(skill, seed))
+        return future
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+        elif _WORKER.get("env") is not None:
+            _WORKER["env"].close()
+            _WORKER.update(skill=None, env=None)
+
+
+# -- bookkeeping -------------------------------------------------------------------------------
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    with open(tmp, "rb") as f:
+        os.fsync(f.fileno())
+    tmp.replace(path)
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+@dataclass
+class _SkillState:
+    skill: str
+    successful: list[int]
+    failed: list[int]
+
+    @property
+    def attempted(self) -> set[int]:
+        return set(self.successful) | set(self.failed)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "attempted": len(self.successful) + len(self.failed),
+            "successful": len(self.successful),
+            "seeds": sorted(self.successful),
+            "failed_seeds": sorted(self.failed),
+        }
+
+
+def _candidate_seeds(job: DemoJob, done: set[int]) -> Iterator[int]:
+    limit = int(job.episodes_per_skill * job.max_attempts_factor) + 10
+    for seed in demo_seeds(job.seed, limit):
+        if seed not in done:
+            yield seed
+
+
+def _run_skill(job: DemoJob, runner: _Runner, skill: str) -> _SkillState:
+    info = env_info(skill, job.obs_mode, job.render_backend, job.image_size)
+    progress_path = job.out / f"{skill}.progress.json"
+    # commit_every is handled here (commit, then record the failures): never by the writer itself.
+    with MSHABTrajectoryWriter(job.out / f"{skill}.h5", info, commit_every=2**62) as writer:
+        state = _SkillState(
+            skill,
+            successful=[int(e["episode_seed"]) for e in writer.episodes],
+            failed=[int(s) for s in _read_json(progress_path).get("failed_seeds", [])],
+        )
+        need = job.episodes_per_skill - len(state.successful)
+        if need > 0:
+            _collect(job, runner, writer, state, progress_path, need)
+        writer.commit()
+        _write_json(progress_path, state.summary())
+    return state
+
+
+def _collect(
+    job: DemoJob,
+    runner: _Runner,
+    writer: MSHABTrajectoryWriter,
+    state: _SkillState,
+    progress_path: Path,
+    need: int,
+) -> None:
+    """Run seeds in order on the workers; write successes in seed order until ``need`` more are
+    written. Up to two episodes per worker are in flight, so a long episode does not idle the
+    other workers while it blocks the in-order write."""
+    from tqdm import tqdm
+
+    seeds = _candidate_seeds(job, state.attempted)
+    order: list[int] = []  # submitted seeds not yet written, ascending
+    running: dict[Future, int] = {}
+    finished: dict[int, EpisodeRecord] = {}
+    bar = tqdm(
+        total=job.episodes_per_skill,
+        initial=len(state.successful),
+        desc=state.skill,
+        unit="ep",
+        disable=not job.progress,
+    )
+    written = 0
+    try:
+        while written < need:
+            ahead = 1 if job.workers == 1 else 2 * job.workers
+            while len(order) < min(ahead, need - written + job.workers - 1):
+                seed = next(seeds, None)
+                if seed is None:
+                    break
+                order.append(seed)
+                running[runner.submit(state.skill, seed)] = seed
+            if not order:
+                break  # out of seeds: max_attempts_factor reached
+            if order[0] not in finished:
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in done:
+                    finished[running.pop(future)] = future.result()
+                continue
+            record = finished.pop(order.pop(0))
+            if record.success:
+                writer.add_episode(
+                    **record.writer_kwargs,
+                    episode_seed=record.seed,
+                    instruction=SKILLS[state.skill].instruction,
+                    expert="MiniHABExpert",
+                )
+                state.successful.append(record.seed)
+                written += 1
+                bar.update(1)
+                if written % job.commit_every == 0:
+                    writer.commit()
+                    _write_json(progress_path, state.summary())
+            else:
+                state.failed.append(record.seed)
+            bar.set_postfix(attempted=len(state.attempted), failed=len(state.failed))
+    finally:
+        for future in running:
+            future.cancel()
+        bar.close()
+
+
+def generate_demos(job: DemoJob) -> dict[str, Any]:
+    """Generate ``job`` and return the summary that is also written to ``out/summary.json``."""
+    job.out.mkdir(parents=True, exist_ok=True)
+    summary_path = job.out / "summary.json"
+    summary = _read_json(summary_path)
+    runner = _Runner(job)
+    try:
+        for skill in job.skills:
+            state = _run_skill(job, runner, skill)
+            summary[skill] = {**state.summary(), "wanted": job.episodes_per_skill}
+            _write_json(summary_path, summary)
+    finally:
+        runner.close()
+    return summary

@@ -1,0 +1,183 @@
+"""Per-episode layout of MiniHAB: where the objects stand and where the robot starts.
+
+:func:`sample_layout` is a pure function of a numpy generator (seeded from the episode seed by
+the env), so ``reset(seed=s)`` rebuilds exactly the same episode. Guarantees it gives the experts:
+
+- the target (Pick: the object on the counter; Place: the goal on the dining table) lies
+  ``TARGET_DEPTH`` in from an accessible edge, where the arm reaches it from the stand pose;
+- no other object stands within ``KEEP_OUT`` of the target or in the corridor the gripper sweeps
+  from the edge to it;
+- the robot starts 1 to 2.5 m from the target, with a random heading, its footprint clear of
+  furniture and walls, and a straight drive to the approach corridor that is clear as well.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .layout import (
+    COUNTER,
+    FIXTURES,
+    FRIDGE_SLOT,
+    OBSTACLES,
+    ROOM,
+    TABLE,
+    Fixture,
+    Placement,
+    approach_point,
+    in_room,
+    path_is_clear,
+    stand_pose,
+)
+from .objects import ObjectSet
+
+__all__ = ["EpisodeLayout", "ObjectPose", "sample_layout"]
+
+#: How deep (metres from the accessible edge) a target's centre may lie.
+TARGET_DEPTH = (0.11, 0.25)
+#: Targets keep this far from the ends of their edge.
+TARGET_END_MARGIN = 0.25
+#: Nothing else stands this close (centre to centre, plus footprints) to the target.
+KEEP_OUT = 0.22
+#: Robot start: distance from the target, and clearances of its footprint and straight path.
+START_DISTANCE = (1.0, 2.5)
+START_CLEARANCE = 0.5
+PATH_CLEARANCE = 0.42
+#: The arm at rest (and a held object) reaches this far ahead of the base centre; turning in place
+#: sweeps that circle at about 1.2 m height, above every fixture top but not clear of walls.
+ARM_SWEEP = 0.72
+_MAX_TRIES = 500
+
+
+@dataclass(frozen=True)
+class ObjectPose:
+    """An object's origin ``xyz`` (world) and yaw."""
+
+    xyz: np.ndarray
+    yaw: float
+
+
+@dataclass
+class EpisodeLayout:
+    """Everything one episode's initial state depends on besides object sizes and colours.
+
+    Attributes:
+        robot: base start ``(x, y, yaw)``.
+        target: the Pick object's or Place goal's placement.
+        goal: Place only: goal position (where the held object's origin must end up), world frame.
+        objects: poses of every object resting on furniture (the held object of Place is absent).
+    """
+
+    robot: np.ndarray
+    target: Placement
+    goal: np.ndarray | None
+    objects: dict[str, ObjectPose] = field(default_factory=dict)
+
+
+def _sample_target(rng: np.random.Generator, fixture: Fixture) -> Placement:
+    side = fixture.access[int(rng.integers(len(fixture.access)))]
+    _, _, _, half = fixture.edge(side)
+    lateral = rng.uniform(-half + TARGET_END_MARGIN, half - TARGET_END_MARGIN)
+    return Placement(fixture, side, fixture.point(side, lateral, rng.uniform(*TARGET_DEPTH)))
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    s = np.clip((p - a) @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
+    return float(np.linalg.norm(p - (a + s * ab)))
+
+
+def _corridor(target: Placement) -> tuple[np.ndarray, np.ndarray]:
+    """Segment from the target out over its edge: where the gripper and forearm pass."""
+    mid, inward, _, _ = target.fixture.edge(target.side)
+    depth = float((target.xy - mid) @ inward)
+    return target.xy, target.xy - inward * (depth + 0.1)
+
+
+def _free_spot(
+    rng: np.random.Generator,
+    footprint: float,
+    placed: list[tuple[np.ndarray, float]],
+    target: Placement,
+) -> tuple[Fixture, np.ndarray] | None:
+    a, b = _corridor(target)
+    for _ in range(_MAX_TRIES):
+        fixture = FIXTURES[int(rng.integers(len(FIXTURES)))]
+        x0, x1, y0, y1 = fixture.rect(-(footprint + 0.06))
+        xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+        if np.linalg.norm(xy - target.xy) < KEEP_OUT + footprint:
+            continue
+        if _segment_distance(xy, a, b) < footprint + 0.12:
+            continue
+        if any(np.linalg.norm(xy - q) < footprint + r + 0.05 for q, r in placed):
+            continue
+        return fixture, xy
+    return None
+
+
+def _sample_start(rng: np.random.Generator, target: Placement) -> np.ndarray:
+    stand = stand_pose(target.xy, target.fixture, target.side)
+    a = approach_point(stand)
+    for _ in range(_MAX_TRIES):
+        r, phi = rng.uniform(*START_DISTANCE), rng.uniform(-np.pi, np.pi)
+        xy = target.xy + r * np.array([np.cos(phi), np.sin(phi)])
+        if not in_room(xy, ARM_SWEEP) or any(f.contains(xy, START_CLEARANCE) for f in OBSTACLES):
+            continue
+        if FRIDGE_SLOT.contains(xy, ARM_SWEEP):  # tall: the sweeping arm would hit it
+            continue
+        if not path_is_clear(xy, a, PATH_CLEARANCE):
+            continue
+        return np.array([xy[0], xy[1], rng.uniform(-np.pi, np.pi)])
+    raise RuntimeError(
+        f"no free robot start found for target {target.xy.tolist()} on {target.fixture.name!r} "
+        f"after {_MAX_TRIES} tries (layout constants leave no room?)"
+    )
+
+
+def sample_layout(
+    rng: np.random.Generator, verb: str, obj: str, objects: ObjectSet
+) -> EpisodeLayout:
+    """Sample one episode for skill ``verb`` (``"pick"``/``"place"``) of object ``obj``.
+
+    Pick: ``obj`` stands on the counter. Place: ``obj`` is held; the goal is on the dining table
+    (for the apple: inside the bowl, which stands there).
+    """
+    if verb not in ("pick", "place"):
+        raise ValueError(f"verb must be 'pick' or 'place', got {verb!r}")
+    specs = objects.all()
+    if obj not in ("apple", "bowl"):
+        raise ValueError(f"obj must be 'apple' or 'bowl', got {obj!r}")
+    target = _sample_target(rng, COUNTER if verb == "pick" else TABLE)
+    poses: dict[str, ObjectPose] = {}
+    goal = None
+    if verb == "pick":
+        fixed = {obj: target.xy}
+    elif obj == "apple":  # the apple goes into the bowl, which stands at the target
+        fixed = {"bowl": target.xy}
+        goal = np.array(
+            [*target.xy, TABLE.height + objects.bowl.inner_floor + objects.apple.radius]
+        )
+    else:
+        fixed = {}
+        goal = np.array([*target.xy, TABLE.height + objects.bowl.bottom_offset])
+    for name, xy in fixed.items():
+        z = target.fixture.height + specs[name].bottom_offset
+        poses[name] = ObjectPose(np.array([*xy, z]), float(rng.uniform(-np.pi, np.pi)))
+    placed = [
+        (target.xy, max(specs[n].footprint for n in fixed) if fixed else specs[obj].footprint)
+    ]
+    for name, spec in specs.items():
+        if name in poses or (verb == "place" and name == obj):
+            continue
+        spot = _free_spot(rng, spec.footprint, placed, target)
+        if spot is None:  # the tops are full: stand it on the floor in a corner, out of the way
+            fixture_h, xy = 0.0, np.array([ROOM[1] - 0.3, ROOM[2] + 0.3 + 0.3 * len(poses)])
+        else:
+            fixture_h, xy = spot[0].height, spot[1]
+        poses[name] = ObjectPose(
+            np.array([*xy, fixture_h + spec.bottom_offset]), float(rng.uniform(-np.pi, np.pi))
+        )
+        placed.append((xy, spec.footprint))
+    return EpisodeLayout(robot=_sample_start(rng, target), target=target, goal=goal, objects=poses)

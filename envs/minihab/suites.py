@@ -1,0 +1,57 @@
+"""MiniHAB skills and suites as plain data (importing this builds nothing).
+
+``SUITES["MiniHAB-SetTable"]`` lists the env ids of the suite in the paper's order; MiniHAB part 2
+adds Open Fridge, Open Drawer and Close Drawer to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["MAX_EPISODE_STEPS", "SKILLS", "SUITES", "SkillSpec", "suite_skills"]
+
+#: Every MiniHAB skill ends after this many control steps (MS-HAB's subtask horizon).
+MAX_EPISODE_STEPS = 200
+
+
+@dataclass(frozen=True)
+class SkillSpec:
+    """One skill: its env id, verb (``pick``/``place``), object and language instruction."""
+
+    env_id: str
+    verb: str
+    obj: str
+    instruction: str
+
+
+SKILLS: dict[str, SkillSpec] = {
+    s.env_id: s
+    for s in (
+        SkillSpec("MiniHAB-PickApple-v0", "pick", "apple", "pick up the apple from the counter"),
+        SkillSpec("MiniHAB-PickBowl-v0", "pick", "bowl", "pick up the bowl from the counter"),
+        SkillSpec(
+            "MiniHAB-PlaceApple-v0",
+            "place",
+            "apple",
+            "place the apple in the bowl on the dining table",
+        ),
+        SkillSpec("MiniHAB-PlaceBowl-v0", "place", "bowl", "place the bowl on the dining table"),
+    )
+}
+
+SUITES: dict[str, tuple[str, ...]] = {
+    "MiniHAB-SetTable": (
+        "MiniHAB-PickApple-v0",
+        "MiniHAB-PickBowl-v0",
+        "MiniHAB-PlaceApple-v0",
+        "MiniHAB-PlaceBowl-v0",
+    ),
+}
+
+
+def suite_skills(suite: str) -> tuple[str, ...]:
+    """The env ids of ``suite``; the error lists the known suites."""
+    try:
+        return SUITES[suite]
+    except KeyError:
+        raise KeyError(f"unknown MiniHAB suite {suite!r}; known suites: {sorted(SUITES)}") from None

@@ -1,0 +1,131 @@
+"""MiniHAB benchmark: expert success per skill (state mode) and demo throughput (RGB).
+
+    python scripts/bench_minihab.py                              # 100 episodes per skill, 1 and 2 workers
+    python scripts/bench_minihab.py episodes=20 demo_episodes_per_skill=1 workers=[1]
+
+(1) Each skill's expert runs ``episodes`` held-out episodes (seeds from
+``mopa_rl.splits.eval_seeds(eval_run, episodes)``). (2) ``scripts/make_demos.py``'s generator writes
+``demo_episodes_per_skill`` successful RGB episodes of every skill of the suite with each worker
+count; throughput is successful episodes per minute of wall time, env start-up included. Prints
+markdown tables and writes them (plus JSON) to ``out``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from omegaconf import OmegaConf
+
+
+@dataclass
+class BenchMiniHABConfig:
+    suite: str = "MiniHAB-SetTable"
+    episodes: int = 100
+    """Expert episodes per skill (state mode)."""
+    eval_run: int = 0
+    """Evaluation run whose held-out seeds the expert episodes use."""
+    demo_episodes_per_skill: int = 2
+    """Successful RGB episodes per skill in each throughput measurement."""
+    workers: list[int] = field(default_factory=lambda: [1, 2])
+    parts: list[str] = field(default_factory=lambda: ["success", "throughput"])
+    """Which measurements to run: success, throughput."""
+    out: str = "bench_out/minihab"
+
+
+ConfigStore.instance().store(name="bench_minihab_schema", node=BenchMiniHABConfig)
+
+
+def _success_table(cfg: BenchMiniHABConfig) -> tuple[str, list[dict[str, Any]]]:
+    from mopa_rl.envs.minihab import suite_skills
+    from mopa_rl.envs.minihab.evaluation import run_expert
+    from mopa_rl.splits import eval_seeds
+
+    rows = []
+    for skill in suite_skills(cfg.suite):
+        stats = run_expert(skill, eval_seeds(cfg.eval_run, cfg.episodes))
+        rows.append(stats.to_dict())
+        print(
+            f"[bench_minihab] {skill}: {stats.success_rate:.0%} ({stats.seconds:.0f} s)", flush=True
+        )
+    lines = [
+        "| skill | expert success | episodes | mean steps | s / episode |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['env_id']} | {100 * r['success_rate']:.0f}% | {r['episodes']} | "
+            f"{r['mean_steps']:.0f} | {r['seconds'] / r['episodes']:.2f} |"
+        )
+    mean = sum(r["success_rate"] for r in rows) / len(rows)
+    lines.append(f"| **mean** | **{100 * mean:.1f}%** | | | |")
+    return "\n".join(lines), rows
+
+
+def _throughput_table(cfg: BenchMiniHABConfig, out: Path) -> tuple[str, list[dict[str, Any]]]:
+    from mopa_rl.envs import resolve_backends
+    from mopa_rl.envs.minihab import suite_skills
+    from mopa_rl.envs.minihab.demo_generation import DemoJob, generate_demos
+
+    rows = []
+    for workers in cfg.workers:
+        folder = out / f"demos_w{workers}"
+        shutil.rmtree(folder, ignore_errors=True)
+        job = DemoJob(
+            skills=suite_skills(cfg.suite),
+            episodes_per_skill=cfg.demo_episodes_per_skill,
+            seed=0,
+            out=folder,
+            workers=workers,
+            render_backend=resolve_backends("cpu", "auto", 1)[1],
+            progress=False,
+        )
+        t0 = time.perf_counter()
+        summary = generate_demos(job)
+        wall = time.perf_counter() - t0
+        done = sum(summary[s]["successful"] for s in job.skills)
+        rows.append(
+            {"workers": workers, "episodes": done, "seconds": wall, "per_minute": 60 * done / wall}
+        )
+        print(f"[bench_minihab] {workers} worker(s): {done} episodes in {wall:.0f} s", flush=True)
+        shutil.rmtree(folder, ignore_errors=True)
+    lines = ["| workers | successful episodes | wall s | episodes / min |", "|---|---|---|---|"]
+    lines += [
+        f"| {r['workers']} | {r['episodes']} | {r['seconds']:.0f} | {r['per_minute']:.1f} |"
+        for r in rows
+    ]
+    return "\n".join(lines), rows
+
+
+@hydra.main(version_base="1.3", config_path="../configs", config_name="bench_minihab")
+def main(cfg: Any) -> None:
+    bench: BenchMiniHABConfig = OmegaConf.to_object(cfg)
+    unknown = set(bench.parts) - {"success", "throughput"}
+    if unknown:
+        raise ValueError(f"parts may contain 'success' and 'throughput', got {sorted(unknown)}")
+    out = Path(bench.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report: dict[str, Any] = {}
+    text = []
+    if "success" in bench.parts:
+        table, report["success"] = _success_table(bench)
+        text.append(
+            f"Expert success, state mode, {bench.episodes} held-out episodes per skill:\n\n{table}"
+        )
+    if "throughput" in bench.parts:
+        table, report["throughput"] = _throughput_table(bench, out)
+        text.append(f"Demo throughput, RGB (2 x 128x128 cameras), CPU:\n\n{table}")
+    markdown = "\n\n".join(text)
+    print(markdown)
+    (out / "bench_minihab.md").write_text(markdown + "\n")
+    (out / "bench_minihab.json").write_text(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

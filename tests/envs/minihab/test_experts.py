@@ -1,0 +1,86 @@
+"""The privileged experts: success on fixed seeds, recovery from another policy's states, API."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModuleBase
+
+from mopa_rl.envs import make_expert
+from mopa_rl.envs.minihab import SUITES
+
+SETTABLE = SUITES["MiniHAB-SetTable"]
+
+
+def _episode(env, expert, seed: int, noisy_steps: int = 0, sigma: float = 0.0) -> tuple[bool, int]:
+    """Expert episode; the first ``noisy_steps`` actions come from a perturbed (other) policy."""
+    gen = torch.Generator().manual_seed(seed)
+    td = env.reset(seed=seed)
+    for t in range(env.max_episode_steps):
+        td = expert(td)
+        if t < noisy_steps:
+            td["action"] = (td["action"] + sigma * torch.randn(1, 11, generator=gen)).clamp(-1, 1)
+        td = env.step(td)["next"]
+        if bool(td["done"]):
+            return bool(td["success"]), t + 1
+    return False, env.max_episode_steps
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("env_id", SETTABLE)
+def test_expert_succeeds_on_fixed_seeds(minihab_env, env_id: str) -> None:
+    env = minihab_env(env_id)
+    expert = make_expert(env)
+    for seed in (0, 1):
+        ok, steps = _episode(env, expert, seed)
+        assert ok, f"{env_id} seed {seed}: no success in {steps} steps"
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("env_id", SETTABLE)
+def test_expert_labels_states_another_policy_led_to(minihab_env, env_id: str) -> None:
+    """DAgger: 40 steps of a noisy policy, then the expert takes over from wherever it is."""
+    env = minihab_env(env_id)
+    ok, steps = _episode(env, make_expert(env), seed=5, noisy_steps=40, sigma=0.3)
+    assert ok, f"{env_id}: no recovery in {steps} steps"
+
+
+@pytest.mark.sim
+def test_expert_is_a_stateless_tensordict_module(minihab_env) -> None:
+    env = minihab_env("MiniHAB-PlaceBowl-v0")
+    expert = make_expert(env)
+    assert isinstance(expert, TensorDictModuleBase) and expert.out_keys == ["action"]
+    td = env.reset(seed=9)
+    first = expert(td.clone())["action"]
+    assert first.shape == (1, 11) and first.dtype == torch.float32
+    assert first.abs().max() <= 1.0
+    torch.testing.assert_close(expert(td.clone())["action"], first)  # no hidden memory
+    with pytest.raises(ValueError, match="batch size"):
+        expert(td.reshape(-1).expand(2).clone())
+
+
+def test_make_expert_refuses_other_envs() -> None:
+    stub = SimpleNamespace(gym_env=SimpleNamespace(unwrapped=object()))
+    with pytest.raises(TypeError, match="MiniHAB"):
+        make_expert(stub)
+
+
+@pytest.mark.sim
+def test_expert_label_transform_labels_every_state(minihab_env) -> None:
+    from torchrl.envs import TransformedEnv
+    from torchrl.envs.utils import check_env_specs
+
+    from mopa_rl.envs.minihab import EXPERT_ACTION_KEY, ExpertLabel
+
+    base = minihab_env("MiniHAB-PickApple-v0")
+    env = TransformedEnv(base, ExpertLabel())
+    check_env_specs(env)
+    expert = make_expert(base)
+    td = env.reset(seed=3)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        torch.testing.assert_close(td[EXPERT_ACTION_KEY], expert.actions())
+        td = env.step(td.set("action", torch.rand(1, 11, generator=gen) * 2 - 1))["next"]
+    torch.testing.assert_close(td[EXPERT_ACTION_KEY], expert.actions())
