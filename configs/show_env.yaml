@@ -1,6 +1,6 @@
-# scripts/quickstart.py: a short rollout, saved as a camera strip and video.
+# scripts/show_env.py: a short rollout, saved as a camera strip and video.
 defaults:
-  - quickstart_schema
+  - show_env_schema
   - env: pick_cube_fetch
   - _self_
 

@@ -54,7 +54,7 @@ def _run(bench: BenchTrainConfig, demos: Path, work: Path, prefetch: int) -> dic
     from mopa_rl.train.config import TrainConfig
     from mopa_rl.train.loop import train
 
-    cfg = TrainConfig(out=str(work / f"run_prefetch{prefetch}"))
+    cfg = TrainConfig(out=str(work / f"run_{len(list(work.glob('run_*')))}_prefetch{prefetch}"))
     cfg.data.dir, cfg.data.cache_dir = str(demos), str(work / "cache")
     cfg.data.batch_size, cfg.data.prefetch = bench.batch_size, prefetch
     cfg.train.steps, cfg.train.checkpoint_every, cfg.train.log_every = bench.steps, 10**9, 10**9

@@ -1,8 +1,8 @@
-"""Quickstart: a short Fetch rollout in ManiSkill through mopa-rl's TorchRL env, saved as an image
+"""A short Fetch rollout in ManiSkill through mopa-rl's TorchRL env, saved as an image
 strip and a video of the head and hand cameras.
 
-    python scripts/quickstart.py                 # what `make quickstart` runs
-    python scripts/quickstart.py steps=80 env=pick_cube_fetch out=my_dir
+    python scripts/show_env.py                    # PickCube-v1; env=minihab_pick_apple for MiniHAB
+    python scripts/show_env.py steps=80 env=pick_cube_fetch out=my_dir
 """
 
 from __future__ import annotations
@@ -24,17 +24,17 @@ from mopa_rl.media import save_image_strip, save_video, side_by_side
 
 
 @dataclass
-class QuickstartConfig:
+class ShowEnvConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     steps: int = 60
     """Control steps (20 Hz)."""
     seed: int = 0
-    out: str = "quickstart_out"
+    out: str = "show_env_out"
     fps: int = 20
 
 
 register_env_configs()
-ConfigStore.instance().store(name="quickstart_schema", node=QuickstartConfig)
+ConfigStore.instance().store(name="show_env_schema", node=ShowEnvConfig)
 
 
 class WavePolicy:
@@ -56,19 +56,19 @@ class WavePolicy:
         return td.set("action", a)
 
 
-@hydra.main(version_base="1.3", config_path="../configs", config_name="quickstart")
+@hydra.main(version_base="1.3", config_path="../configs", config_name="show_env")
 def main(cfg: Any) -> None:
-    qs: QuickstartConfig = OmegaConf.to_object(cfg)
+    qs: ShowEnvConfig = OmegaConf.to_object(cfg)
     out = Path(qs.out)
     out.mkdir(parents=True, exist_ok=True)
     print(
-        f"[quickstart] building {qs.env.env_id} ({qs.env.obs_mode}, Fetch, CPU rendering)...",
+        f"[show_env] building {qs.env.env_id} ({qs.env.obs_mode}, Fetch, CPU rendering)...",
         flush=True,
     )
     t0 = time.perf_counter()
     env = make_env_from_config(qs.env, seed=qs.seed)
     print(
-        f"[quickstart] env ready in {time.perf_counter() - t0:.1f} s; rolling out {qs.steps} steps",
+        f"[show_env] env ready in {time.perf_counter() - t0:.1f} s; rolling out {qs.steps} steps",
         flush=True,
     )
     t0 = time.perf_counter()
@@ -82,13 +82,13 @@ def main(cfg: Any) -> None:
     video = save_video(side_by_side(frames), out / "cameras.mp4", fps=qs.fps)
     state = roll[keys.STATE_KEY][0]
     print(
-        f"[quickstart] {qs.steps} steps at {rate:.1f} steps/s; state {tuple(state.shape[1:])}, "
+        f"[show_env] {qs.steps} steps at {rate:.1f} steps/s; state {tuple(state.shape[1:])}, "
         f"action {tuple(roll['action'].shape[2:])}, cameras {list(frames)}"
     )
     print(
-        f"[quickstart] instruction: {env.instruction[0]!r}; episode seed {int(roll['episode_seed'][0, 0])}"
+        f"[show_env] instruction: {env.instruction[0]!r}; episode seed {int(roll['episode_seed'][0, 0])}"
     )
-    print(f"[quickstart] wrote {strip} and {video}")
+    print(f"[show_env] wrote {strip} and {video}")
 
 
 if __name__ == "__main__":

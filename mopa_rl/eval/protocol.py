@@ -1,0 +1,106 @@
+"""The paper's evaluation protocol over a suite: R runs x E held-out episodes per skill.
+
+``evaluate_suite`` runs a checkpoint (or the privileged experts) in worker processes and writes the
+report; ``evaluate_module`` evaluates a policy object in this process (periodic evaluation during
+training). Seeds come from :func:`mopa_rl.splits.eval_seeds` and are recorded per episode in
+``episodes.jsonl``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from mopa_rl.splits import eval_seeds
+
+from .report import EpisodeResult, SuiteReport, summarize, write_report
+from .runner import EpisodeSpec, PolicySpec, run_episodes, run_episodes_parallel
+
+__all__ = ["episode_plan", "evaluate_module", "evaluate_suite", "suite_skills"]
+
+
+def suite_skills(suite: str | Sequence[str]) -> list[str]:
+    """A suite name (``"MiniHAB-SetTable"``), one skill's env id, or a list of env ids -> env ids."""
+    if not isinstance(suite, str):
+        return list(suite)
+    from mopa_rl.envs.minihab import SKILLS
+    from mopa_rl.envs.minihab import suite_skills as minihab_suite
+
+    return [suite] if suite in SKILLS else list(minihab_suite(suite))
+
+
+def episode_plan(
+    skills: Sequence[str], runs: int, episodes: int, videos: int = 0
+) -> list[EpisodeSpec]:
+    """Every (skill, run, seed); the first ``videos`` episodes of each skill's first run are filmed."""
+    if runs < 1 or episodes < 1:
+        raise ValueError(f"runs and episodes must be >= 1, got runs={runs}, episodes={episodes}")
+    return [
+        EpisodeSpec(skill, run, seed, video=run == 0 and i < videos)
+        for skill in skills
+        for run in range(runs)
+        for i, seed in enumerate(eval_seeds(run, episodes))
+    ]
+
+
+def evaluate_suite(
+    policy: PolicySpec,
+    suite: str | Sequence[str],
+    *,
+    runs: int = 3,
+    episodes: int = 100,
+    workers: int = 1,
+    max_steps: int = 200,
+    videos: int = 0,
+    out_dir: str | Path,
+    name: str | None = None,
+    on_result: Callable[[EpisodeResult], None] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> tuple[SuiteReport, dict[str, Path]]:
+    """Evaluate ``policy`` on every skill of ``suite`` and write the report into ``out_dir``."""
+    skills = suite_skills(suite)
+    plan = episode_plan(skills, runs, episodes, videos)
+    out = Path(out_dir)
+    results = run_episodes_parallel(
+        plan,
+        policy,
+        workers=workers,
+        max_steps=max_steps,
+        video_dir=out / "videos",
+        on_result=on_result,
+    )
+    label = name or ("expert" if policy.kind == "expert" else Path(policy.path or "policy").name)
+    report = summarize(label, results, skills)
+    protocol = {
+        "runs": runs,
+        "episodes": episodes,
+        "max_steps": max_steps,
+        "seeds": "mopa_rl.splits.eval_seeds",
+    }
+    paths = write_report(out, [report], results, {"protocol": protocol, **dict(extra or {})})
+    return report, paths
+
+
+def evaluate_module(
+    policy: Any,
+    *,
+    suite: str | Sequence[str],
+    runs: int = 1,
+    episodes: int = 5,
+    max_steps: int = 200,
+    out_dir: str | Path,
+    name: str = "policy",
+) -> SuiteReport:
+    """Evaluate a policy object in this process (no worker processes, no checkpoint needed)."""
+    skills = suite_skills(suite)
+    plan = episode_plan(skills, runs, episodes)
+    results = run_episodes(plan, policy, max_steps=max_steps)
+    report = summarize(name, results, skills)
+    write_report(
+        out_dir,
+        [report],
+        results,
+        {"protocol": {"runs": runs, "episodes": episodes, "max_steps": max_steps}},
+    )
+    return report

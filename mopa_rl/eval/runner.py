@@ -1,0 +1,276 @@
+"""Running evaluation episodes: held-out seeds, chunk execution, parallel worker processes.
+
+Each episode is reset with its own seed (from :mod:`mopa_rl.splits`, disjoint from every demo
+seed), runs at most ``max_steps`` control steps, and counts as a success when the task reports
+``success`` at any step (MS-HAB's subtasks end an episode on success). The MoPA policy samples a
+chunk of H = 4 actions, executes the first ``n_exec`` = 2, then replans
+(:func:`mopa_rl.models.make_chunk_executor`); its sampling noise is seeded per episode, so an
+evaluation is reproducible end to end.
+
+Episodes are spread over worker processes (one CPU simulation each); each worker loads the policy
+once from the checkpoint directory.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from mopa_rl import keys
+
+from .report import EpisodeResult
+
+__all__ = ["EpisodeSpec", "PolicySpec", "run_episodes", "run_episodes_parallel"]
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    skill: str
+    run: int
+    seed: int
+    video: bool = False
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """What a worker should act with: ``kind`` is ``"checkpoint"`` (``path``) or ``"expert"``."""
+
+    kind: str
+    path: str | None = None
+    ema: bool = True
+    n_exec: int | None = None
+
+
+# -- acting -----------------------------------------------------------------------------------
+def _load_actor(spec: PolicySpec, device: str) -> Any:
+    if spec.kind != "checkpoint":
+        return None
+    from mopa_rl.models import MoPAPolicy
+
+    policy = MoPAPolicy.load(spec.path, device=device)
+    ema = Path(spec.path) / "ema.safetensors"
+    if spec.ema and ema.is_file():
+        from safetensors.torch import load_file
+
+        weights = {k: v for k, v in load_file(ema).items() if k != "n_averaged"}
+        policy.load_state_dict(weights, strict=True)
+    return policy.eval()
+
+
+def _actor_for(
+    env: Any, policy: Any, n_exec: int | None
+) -> tuple[Callable[[Any], Any], Callable[[int], None]]:
+    """(act(td) -> td with "action", start_episode(seed)) for the policy or the env's expert."""
+    if policy is None:
+        from mopa_rl.envs import make_expert
+
+        expert = make_expert(env)
+        return expert, lambda seed: None
+    from mopa_rl.models import make_chunk_executor
+
+    executor = make_chunk_executor(policy, n_exec)
+
+    def start(seed: int) -> None:
+        policy.set_seed(seed)
+
+    return executor, start
+
+
+def run_episodes(
+    episodes: Sequence[EpisodeSpec],
+    policy: Any,
+    *,
+    max_steps: int = 200,
+    n_exec: int | None = None,
+    video_dir: str | Path | None = None,
+    obs_mode: str = "rgb",
+) -> list[EpisodeResult]:
+    """Run ``episodes`` in this process with ``policy`` (a MoPA policy, or ``None`` = the expert)."""
+    from torchrl.envs import InitTracker, TransformedEnv
+    from torchrl.envs.utils import step_mdp
+
+    from mopa_rl.envs import make_env
+
+    results: list[EpisodeResult] = []
+    envs: dict[str, Any] = {}
+    try:
+        for spec in episodes:
+            if spec.skill not in envs:
+                env = make_env(
+                    spec.skill,
+                    obs_mode=obs_mode,
+                    render_mode="rgb_array",
+                    max_episode_steps=max_steps,
+                )
+                envs[spec.skill] = (
+                    TransformedEnv(env, InitTracker()),
+                    _actor_for(env, policy, n_exec),
+                )
+            tenv, (act, start) = envs[spec.skill]
+            results.append(_episode(tenv, act, start, spec, max_steps, video_dir, step_mdp))
+    finally:
+        for tenv, _ in envs.values():
+            tenv.close()
+    return results
+
+
+def _episode(
+    tenv: Any,
+    act: Callable,
+    start: Callable,
+    spec: EpisodeSpec,
+    max_steps: int,
+    video_dir: Any,
+    step_mdp: Callable,
+) -> EpisodeResult:
+    start(spec.seed)
+    td = tenv.reset(seed=spec.seed)
+    frames: dict[str, list[torch.Tensor]] = {}
+    success, ret, steps = False, 0.0, 0
+    with torch.no_grad():
+        for steps in range(1, max_steps + 1):
+            td = act(td)
+            td = tenv.step(td)
+            nxt = td["next"]
+            if spec.video:
+                _grab_frames(tenv, nxt, frames)
+            ret += float(nxt["reward"].sum())
+            success = success or bool(nxt["success"].any())
+            if bool(nxt["done"].any()):
+                break
+            td = step_mdp(td)
+    video = _save_video(frames, video_dir, spec) if spec.video and frames else None
+    return EpisodeResult(spec.skill, spec.run, spec.seed, success, steps, ret, video)
+
+
+def _grab_frames(tenv: Any, nxt: Any, frames: dict[str, list[torch.Tensor]]) -> None:
+    for cam in tenv.base_env.cameras:
+        frames.setdefault(cam, []).append(nxt[keys.image_key(cam)][0])
+    third = tenv.base_env.render()[0]  # (H, W, 3)
+    frames.setdefault("third_person", []).append(third.permute(2, 0, 1).cpu())
+
+
+def _save_video(frames: dict[str, list[torch.Tensor]], video_dir: Any, spec: EpisodeSpec) -> str:
+    import torch.nn.functional as F
+
+    from mopa_rl.media import save_video, side_by_side
+
+    out = Path(video_dir or ".")
+    out.mkdir(parents=True, exist_ok=True)
+    h = frames[next(iter(frames))][0].shape[-2]
+    stacked = {}
+    for name, seq in frames.items():
+        x = torch.stack(seq)
+        if x.shape[-2] != h:  # the third-person camera may be larger: scale to the cameras' height
+            x = (
+                F.interpolate(
+                    x.float(), size=(h, round(x.shape[-1] * h / x.shape[-2])), mode="area"
+                )
+                .round()
+                .clamp(0, 255)
+                .to(torch.uint8)
+            )
+        stacked[name] = x
+    path = out / f"{spec.skill}_run{spec.run}_seed{spec.seed}.mp4"
+    return str(save_video(side_by_side(stacked), path))
+
+
+# -- parallel ---------------------------------------------------------------------------------
+_WORKER_POLICY: dict[str, Any] = {}
+
+
+def _worker_init(threads: int) -> None:
+    torch.set_num_threads(threads)
+
+
+def _worker_task(
+    policy_spec: PolicySpec, episodes: list[EpisodeSpec], max_steps: int, video_dir: str | None
+) -> list[EpisodeResult]:
+    key = repr(policy_spec)
+    if key not in _WORKER_POLICY:
+        _WORKER_POLICY.clear()
+        _WORKER_POLICY[key] = _load_actor(policy_spec, "cpu")
+    return run_episodes(
+        episodes,
+        _WORKER_POLICY[key],
+        max_steps=max_steps,
+        n_exec=policy_spec.n_exec,
+        video_dir=video_dir,
+    )
+
+
+def _chunks(episodes: Sequence[EpisodeSpec], workers: int) -> list[list[EpisodeSpec]]:
+    """Group by skill (one env per skill per task), then split each skill across the workers."""
+    by_skill: dict[str, list[EpisodeSpec]] = {}
+    for e in episodes:
+        by_skill.setdefault(e.skill, []).append(e)
+    tasks = []
+    for eps in by_skill.values():
+        n = max(1, min(workers, len(eps)))
+        tasks += [eps[i::n] for i in range(n)]
+    return tasks
+
+
+def run_episodes_parallel(
+    episodes: Sequence[EpisodeSpec],
+    policy_spec: PolicySpec,
+    *,
+    workers: int,
+    max_steps: int = 200,
+    video_dir: str | Path | None = None,
+    on_result: Callable[[EpisodeResult], None] | None = None,
+) -> list[EpisodeResult]:
+    """Run ``episodes`` over ``workers`` processes; results come back in the input order.
+
+    Raises:
+        RuntimeError: a worker died (the message names the skill and seeds it was running).
+    """
+    if workers <= 1:
+        policy = _load_actor(policy_spec, "cpu")
+        out = []
+        for e in episodes:
+            (r,) = run_episodes(
+                [e], policy, max_steps=max_steps, n_exec=policy_spec.n_exec, video_dir=video_dir
+            )
+            out.append(r)
+            if on_result is not None:
+                on_result(r)
+        return out
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    results: dict[tuple[str, int, int], EpisodeResult] = {}
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_worker_init, initargs=(threads,)
+    ) as pool:
+        futures = {
+            pool.submit(
+                _worker_task,
+                policy_spec,
+                task,
+                max_steps,
+                None if video_dir is None else str(video_dir),
+            ): task
+            for task in _chunks(episodes, workers)
+        }
+        for fut in as_completed(futures):
+            task = futures[fut]
+            try:
+                done = fut.result()
+            except BrokenProcessPool as err:
+                seeds = [e.seed for e in task]
+                raise RuntimeError(
+                    f"an evaluation worker died while running {task[0].skill} seeds {seeds}: {err}"
+                ) from err
+            for r in done:
+                results[(r.skill, r.run, r.seed)] = r
+                if on_result is not None:
+                    on_result(r)
+    return [results[(e.skill, e.run, e.seed)] for e in episodes]

@@ -1,0 +1,131 @@
+"""Evaluate a checkpoint (or the privileged experts) with the paper's protocol.
+
+    python scripts/evaluate.py checkpoint=RUN_DIR suite=MiniHAB-SetTable runs=3 episodes=100 out=EVAL_DIR
+    python scripts/evaluate.py policy=expert suite=MiniHAB-SetTable runs=1 episodes=20 out=EVAL_DIR
+    python scripts/evaluate.py checkpoint=RUN_DIR with_expert=true videos=2 workers=2 out=EVAL_DIR
+
+For each skill: ``runs`` runs of ``episodes`` held-out episodes (seeds from mopa_rl.splits, disjoint
+from the demo seeds), at most ``max_steps`` steps, chunk execution (2 of 4 actions, then replan).
+Writes EVAL_DIR/results.{json,csv,md}, success.png, episodes.jsonl and videos/ (head | hand |
+third-person camera), and prints the table.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, OmegaConf
+from tqdm.auto import tqdm
+
+from mopa_rl.eval.protocol import evaluate_suite, suite_skills
+from mopa_rl.eval.report import markdown_table, write_report
+from mopa_rl.eval.runner import PolicySpec
+
+
+@dataclass
+class EvaluateConfig:
+    checkpoint: str | None = None
+    """A run directory (its checkpoints/last is used) or a checkpoint directory."""
+    policy: str = "checkpoint"
+    """checkpoint | expert."""
+    suite: str = "MiniHAB-SetTable"
+    runs: int = 3
+    episodes: int = 100
+    workers: int = 2
+    """Worker processes (one CPU simulation each)."""
+    max_steps: int = 200
+    videos: int = 0
+    """Episodes filmed per skill (first run)."""
+    ema: bool = True
+    """Use the EMA weights when the checkpoint has them."""
+    n_exec: int | None = None
+    """Actions executed per chunk (null: the policy's, 2 of 4)."""
+    with_expert: bool = False
+    """Also evaluate the privileged experts on the same seeds (upper reference row)."""
+    out: str = MISSING
+
+
+ConfigStore.instance().store(name="evaluate_schema", node=EvaluateConfig)
+
+
+def resolve_checkpoint(path: str | None) -> Path:
+    """A checkpoint directory from a run directory or a checkpoint directory."""
+    if path is None:
+        raise ValueError("policy=checkpoint needs checkpoint=RUN_DIR (or a checkpoint directory)")
+    p = Path(path)
+    for candidate in (p, p / "checkpoints" / "last"):
+        if (candidate / "model.safetensors").is_file() and (candidate / "config.json").is_file():
+            return candidate.resolve()
+    raise FileNotFoundError(
+        f"checkpoint={path!r}: neither it nor {p / 'checkpoints' / 'last'} holds model.safetensors + config.json"
+    )
+
+
+def _run(cfg: EvaluateConfig, spec: PolicySpec, out: Path, name: str) -> Any:
+    total = len(suite_skills(cfg.suite)) * cfg.runs * cfg.episodes
+    with tqdm(total=total, desc=f"eval {name}", unit="ep", dynamic_ncols=True) as bar:
+
+        def tick(r: Any) -> None:
+            bar.update(1)
+            bar.set_postfix(skill=r.skill.split("-")[1] if "-" in r.skill else r.skill)
+
+        return evaluate_suite(
+            spec,
+            cfg.suite,
+            runs=cfg.runs,
+            episodes=cfg.episodes,
+            workers=cfg.workers,
+            max_steps=cfg.max_steps,
+            videos=cfg.videos,
+            out_dir=out,
+            name=name,
+            on_result=tick,
+        )
+
+
+@hydra.main(version_base="1.3", config_path="../configs", config_name="evaluate")
+def main(dcfg: Any) -> None:
+    cfg: EvaluateConfig = OmegaConf.to_object(dcfg)
+    if cfg.policy not in ("checkpoint", "expert"):
+        raise ValueError(f"policy must be 'checkpoint' or 'expert', got {cfg.policy!r}")
+    out = Path(cfg.out)
+    specs = []
+    if cfg.policy == "checkpoint":
+        ckpt = resolve_checkpoint(cfg.checkpoint)
+        name = ckpt.parent.parent.name if ckpt.parent.name == "checkpoints" else ckpt.name
+        specs.append((PolicySpec("checkpoint", str(ckpt), cfg.ema, cfg.n_exec), f"MoPA ({name})"))
+    if cfg.policy == "expert" or cfg.with_expert:
+        specs.append((PolicySpec("expert"), "expert"))
+    reports, episodes = [], []
+    for i, (spec, name) in enumerate(specs):
+        sub = out if i == 0 else out / "expert"
+        report, _ = _run(cfg, spec, sub, name)
+        reports.append(report)
+        episodes += _episodes(sub)
+    if len(reports) > 1:
+        # One table with a row per policy; the first is the primary result at the top level.
+        protocol = {"runs": cfg.runs, "episodes": cfg.episodes, "max_steps": cfg.max_steps}
+        write_report(out, reports, episodes, {"protocol": protocol})
+    table = markdown_table(reports)
+    print("\n" + table + "\n")
+    print(
+        f"[evaluate] wrote {out / 'results.json'}, {out / 'results.md'}, {out / 'success.png'}"
+        + (f", videos in {out / 'videos'}" if cfg.videos else "")
+    )
+
+
+def _episodes(out: Path) -> list[Any]:
+    import json
+
+    from mopa_rl.eval.report import EpisodeResult
+
+    path = out / "episodes.jsonl"
+    return [EpisodeResult(**json.loads(line)) for line in path.read_text().splitlines() if line]
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+"""The main job on the embedded default (what ``make quickstart`` runs), on a CPU in minutes:
+
+1. MiniHAB SetTable demonstrations from the privileged experts (``scripts/make_demos.py``),
+2. tiny MoPA imitation training on CPU (``scripts/train.py experiment=quickstart``),
+3. evaluation with the paper's protocol, scaled down (``scripts/evaluate.py``),
+
+then the success table and the paths of the plots and videos. Each stage is the same command a
+user would type (printed before it runs). Rerunning continues: demo generation resumes, a finished
+training run is kept (an unfinished one resumes), evaluation is redone.
+
+    python scripts/quickstart.py                                   # defaults below
+    python scripts/quickstart.py demos_per_skill=20 train_steps=3000 eval_episodes=10
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class QuickstartConfig:
+    suite: str = "MiniHAB-SetTable"
+    demos_per_skill: int = 12
+    """Successful expert episodes per skill."""
+    train_steps: int = 1500
+    """Optimizer steps of the tiny model (batch 32)."""
+    eval_runs: int = 1
+    eval_episodes: int = 5
+    """Held-out episodes per skill and run."""
+    videos: int = 1
+    """Filmed evaluation episodes per skill."""
+    workers: int = 2
+    """Worker processes for demos and evaluation."""
+    out: str = "quickstart_out"
+
+
+ConfigStore.instance().store(name="quickstart_schema", node=QuickstartConfig)
+
+
+def _stage(title: str, args: list[str]) -> float:
+    """Run one script as a user would; returns its wall time."""
+    cmd = [sys.executable, *args]
+    shown = " ".join(["python", *[a if " " not in a else repr(a) for a in args]])
+    print(f"\n[quickstart] {title}\n[quickstart] $ {shown}", flush=True)
+    t = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    if proc.returncode != 0:
+        raise SystemExit(f"[quickstart] stage failed ({proc.returncode}): {shown}")
+    return time.perf_counter() - t
+
+
+def _train_done(run: Path, steps: int) -> bool:
+    meta = run / "checkpoints" / "last" / "meta.json"
+    return meta.is_file() and json.loads(meta.read_text()).get("step") == steps
+
+
+@hydra.main(version_base="1.3", config_path="../configs", config_name="quickstart")
+def main(dcfg: Any) -> None:
+    cfg: QuickstartConfig = OmegaConf.to_object(dcfg)
+    out = Path(cfg.out).resolve()
+    demos, run, evals = out / "demos", out / "run", out / "eval"
+    times: dict[str, float] = {}
+    times["demos"] = _stage(
+        f"1/3 expert demonstrations: {cfg.demos_per_skill} per skill of {cfg.suite}",
+        [
+            "scripts/make_demos.py",
+            f"suite={cfg.suite}",
+            f"episodes_per_skill={cfg.demos_per_skill}",
+            "seed=0",
+            f"out={demos}",
+            f"workers={cfg.workers}",
+        ],
+    )
+    train_args = [
+        "scripts/train.py",
+        "experiment=quickstart",
+        f"suite={cfg.suite}",
+        f"data.dir={demos}",
+        f"data.cache_dir={out / 'cache'}",
+        f"train.steps={cfg.train_steps}",
+        f"out={run}",
+    ]
+    if _train_done(run, cfg.train_steps):
+        print(
+            f"\n[quickstart] 2/3 training: {run} already holds the finished {cfg.train_steps}-step run"
+        )
+        times["train"] = 0.0
+    else:
+        resume = ["resume=true"] if (run / "checkpoints" / "last").exists() else []
+        times["train"] = _stage(
+            f"2/3 tiny MoPA imitation training, {cfg.train_steps} steps on CPU", train_args + resume
+        )
+    times["eval"] = _stage(
+        f"3/3 evaluation: {cfg.eval_runs} run(s) x {cfg.eval_episodes} held-out episodes per skill",
+        [
+            "scripts/evaluate.py",
+            f"checkpoint={run}",
+            f"suite={cfg.suite}",
+            f"runs={cfg.eval_runs}",
+            f"episodes={cfg.eval_episodes}",
+            f"workers={cfg.workers}",
+            f"videos={cfg.videos}",
+            f"out={evals}",
+        ],
+    )
+    print("\n[quickstart] done in " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in times.items()))
+    print(f"[quickstart] success table: {evals / 'results.md'}")
+    print((evals / "results.md").read_text())
+    print(f"[quickstart] bar chart: {evals / 'success.png'}")
+    print(f"[quickstart] videos (head | hand | third person): {evals / 'videos'}")
+    print(f"[quickstart] checkpoint: {run / 'checkpoints' / 'last'}; training log: {run / 'logs'}")
+
+
+if __name__ == "__main__":
+    main()
