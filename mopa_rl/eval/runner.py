@@ -136,7 +136,8 @@ def _episode(
     frames: dict[str, list[torch.Tensor]] = {}
     success, ret, steps = False, 0.0, 0
     with torch.no_grad():
-        for steps in range(1, max_steps + 1):
+        for t in range(1, max_steps + 1):
+            steps = t
             td = act(td)
             td = tenv.step(td)
             nxt = td["next"]
