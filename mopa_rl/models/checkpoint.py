@@ -28,8 +28,14 @@ __all__ = ["load_policy", "save_policy"]
 FORMAT_VERSION = 1
 
 
-def save_policy(policy: MoPAPolicy, path: str | Path) -> None:
-    """Write ``policy`` (a :class:`~mopa_rl.models.policy.MoPAPolicy`) into directory ``path``."""
+def save_policy(
+    policy: MoPAPolicy, path: str | Path, state_dict: dict[str, torch.Tensor] | None = None
+) -> None:
+    """Write ``policy`` (a :class:`~mopa_rl.models.policy.MoPAPolicy`) into directory ``path``.
+
+    ``state_dict`` replaces ``policy.state_dict()`` (e.g. the full weights gathered from an
+    FSDP-sharded policy).
+    """
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     meta = {
@@ -40,7 +46,8 @@ def save_policy(policy: MoPAPolicy, path: str | Path) -> None:
     (path / "config.json").write_text(json.dumps(meta, indent=1))
     policy.perception.backbone.config.to_json_file(path / "backbone_config.json")
     policy.perception.prompt.tokenizer.save_pretrained(path / "tokenizer")
-    state = {k: v.detach().contiguous().cpu() for k, v in policy.state_dict().items()}
+    weights = policy.state_dict() if state_dict is None else state_dict
+    state = {k: v.detach().contiguous().cpu() for k, v in weights.items()}
     save_file(state, path / "model.safetensors", metadata={"format": str(FORMAT_VERSION)})
 
 

@@ -115,6 +115,7 @@ def save_checkpoint(
     *,
     policy: torch.nn.Module,
     trainer_state: Mapping[str, Any],
+    policy_state: Mapping[str, torch.Tensor] | None = None,
     ema_state: Mapping[str, torch.Tensor] | None = None,
     meta: Mapping[str, Any] | None = None,
     keep_last: int = 2,
@@ -124,6 +125,7 @@ def save_checkpoint(
     Args:
         run_dir: the run's output directory.
         policy: the (unwrapped) policy; written with its own ``save_policy``.
+        policy_state: full weights to write instead of ``policy.state_dict()`` (FSDP).
         trainer_state: optimizer/scheduler/sampler/RNG states (tensors and plain values only).
         ema_state: EMA weights, if any.
         meta: JSON-serialisable run information (the resolved config, ...).
@@ -136,7 +138,7 @@ def save_checkpoint(
     final = root / f"{_STEP_PREFIX}{step:08d}"
     tmp = root / f".tmp-{final.name}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    save_policy(policy, tmp)
+    save_policy(policy, tmp, None if policy_state is None else dict(policy_state))
     if ema_state is not None:
         save_file(
             {k: v.detach().contiguous().cpu() for k, v in ema_state.items()},

@@ -20,6 +20,7 @@ __all__ = [
     "barrier",
     "init_distributed",
     "mean_over_ranks",
+    "shard_policy",
     "shutdown",
     "unwrap",
     "wrap_model",
@@ -64,27 +65,32 @@ def init_distributed(device: str = "auto") -> DistContext:
     return DistContext(rank=rank, world_size=world, local_rank=local, device=dev)
 
 
-def wrap_model(model: nn.Module, ctx: DistContext, strategy: str = "ddp") -> nn.Module:
-    """DDP (every rank holds the whole model) or FSDP (parameters sharded per transformer
-    layer; for the 2B backbone on small GPUs). Identity for a single process."""
-    if not ctx.distributed:
-        return model
-    if strategy == "ddp":
-        ids = [ctx.device.index] if ctx.device.type == "cuda" else None
-        # Frozen parts (e.g. a frozen vision tower) and ablations leave some parameters unused.
-        return nn.parallel.DistributedDataParallel(
-            model, device_ids=ids, find_unused_parameters=True
-        )
-    if strategy == "fsdp":
-        from torch.distributed.fsdp import fully_shard
+def shard_policy(policy: nn.Module) -> nn.Module:
+    """FSDP2: shard each transformer layer of the backbone, then the rest of the policy as one unit
+    (for the 2B backbone on GPUs too small to hold a full replica plus optimizer state)."""
+    from torch.distributed.fsdp import fully_shard, register_fsdp_forward_method
 
-        for module in model.modules():
-            # Shard each decoder layer of the backbone separately, then the rest as one unit.
-            if type(module).__name__.endswith(("DecoderLayer", "VisionBlock")):
-                fully_shard(module)
-        fully_shard(model)
+    for module in policy.modules():
+        if type(module).__name__.endswith(("DecoderLayer", "VisionBlock")):
+            fully_shard(module)
+    fully_shard(policy)
+    # The loss calls encode/velocity, not forward: the root's parameters must be gathered then too.
+    for method in ("encode", "velocity", "sample_chunk"):
+        if hasattr(policy, method):
+            register_fsdp_forward_method(policy, method)
+    return policy
+
+
+def wrap_model(model: nn.Module, ctx: DistContext, strategy: str = "ddp") -> nn.Module:
+    """DDP (every rank holds the whole model; gradients all-reduced) or FSDP (the policy inside
+    ``model`` must already be sharded with :func:`shard_policy`). Identity for one process."""
+    if strategy not in ("ddp", "fsdp"):
+        raise ValueError(f"distributed strategy must be 'ddp' or 'fsdp', got {strategy!r}")
+    if not ctx.distributed or strategy == "fsdp":
         return model
-    raise ValueError(f"distributed strategy must be 'ddp' or 'fsdp', got {strategy!r}")
+    ids = [ctx.device.index] if ctx.device.type == "cuda" else None
+    # Frozen parts (e.g. a frozen vision tower) and ablations leave some parameters unused.
+    return nn.parallel.DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
 
 
 def unwrap(model: nn.Module) -> nn.Module:

@@ -45,6 +45,7 @@ from .distributed import (
     barrier,
     init_distributed,
     mean_over_ranks,
+    shard_policy,
     shutdown,
     wrap_model,
 )
@@ -110,6 +111,11 @@ class _Run:
         self.cfg, self.ctx, self.run_dir = cfg, ctx, run_dir
         self.buffer = make_train_buffer(cfg.data, ctx, progress=cfg.train.progress)
         self.policy = make_train_policy(cfg, self.buffer, ctx)
+        self.fsdp = ctx.distributed and cfg.train.distributed == "fsdp"
+        if self.fsdp:
+            if cfg.optim.ema_decay is not None:
+                raise ValueError("optim.ema_decay is not supported with train.distributed=fsdp")
+            shard_policy(self.policy)
         self.loss = make_loss(self.policy, cfg.train.seed * 1_000_003 + ctx.rank, ctx.device)
         self.model = wrap_model(_LossForward(self.loss), ctx, cfg.train.distributed)
         self.optimizer = make_optimizer(self.policy, cfg.optim)
@@ -123,27 +129,87 @@ class _Run:
         self.step = 0
         self.logger_state: dict[str, Any] | None = None
 
-    def state(self) -> dict[str, Any]:
+    def _full_states(self) -> tuple[dict[str, torch.Tensor] | None, dict[str, Any]]:
+        """(model weights or None, optimizer state), gathered in full when the policy is sharded
+        (collective: every rank must call it)."""
+        if not self.fsdp:
+            return None, self.optimizer.state_dict()
+        from torch.distributed.checkpoint.state_dict import (
+            StateDictOptions,
+            get_model_state_dict,
+            get_optimizer_state_dict,
+        )
+
+        opts = StateDictOptions(full_state_dict=True, cpu_offload=True)
+        return (
+            get_model_state_dict(self.policy, options=opts),
+            get_optimizer_state_dict(self.policy, self.optimizer, options=opts),
+        )
+
+    def _rank_state(self) -> dict[str, Any]:
+        """What differs between ranks: the sample stream, the loss noise, the RNGs."""
         return {
-            "optimizer": self.optimizer.state_dict(),
-            "scheduler": self.scheduler.state_dict(),
             "buffer": self.buffer.state_dict(),
             "loss_generator": self.loss.generator.get_state(),
             "rng": capture_rng_state(),
+        }
+
+    def _gather_rank_states(self) -> list[dict[str, Any]]:
+        """Every rank's state, in rank order (collective in a distributed run)."""
+        mine = self._rank_state()
+        if not self.ctx.distributed:
+            return [mine]
+        states: list[Any] = [None] * self.ctx.world_size
+        torch.distributed.all_gather_object(states, mine)
+        return states
+
+    def state(
+        self, ranks: list[dict[str, Any]], optimizer_state: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
+        return {
+            "optimizer": self.optimizer.state_dict()
+            if optimizer_state is None
+            else optimizer_state,
+            "scheduler": self.scheduler.state_dict(),
+            "ranks": ranks,
+            "world_size": self.ctx.world_size,
             "logger": self.logger_state,
         }
+
+    def _load_rank_state(self, state: dict[str, Any]) -> None:
+        ranks, saved_world = state["ranks"], int(state["world_size"])
+        if saved_world != self.ctx.world_size:
+            raise ValueError(
+                f"the checkpoint was written by {saved_world} rank(s), this run has {self.ctx.world_size}: "
+                "each rank's sample stream cannot be continued exactly; resume with the same world size "
+                "(or start a new run from the checkpoint's weights)"
+            )
+        mine = ranks[self.ctx.rank]
+        self.buffer.load_state_dict(mine["buffer"])
+        self.loss.generator.set_state(mine["loss_generator"])
+        restore_rng_state(mine["rng"])
 
     def load(self, ckpt: Path) -> None:
         from safetensors.torch import load_file
 
         state = load_trainer_state(ckpt)
-        self.policy.load_state_dict(load_file(ckpt / "model.safetensors"), strict=True)
-        self.optimizer.load_state_dict(state["optimizer"])
+        weights = load_file(ckpt / "model.safetensors")
+        if self.fsdp:
+            from torch.distributed.checkpoint.state_dict import (
+                StateDictOptions,
+                set_model_state_dict,
+                set_optimizer_state_dict,
+            )
+
+            opts = StateDictOptions(full_state_dict=True)
+            set_model_state_dict(self.policy, weights, options=opts)
+            set_optimizer_state_dict(self.policy, self.optimizer, state["optimizer"], options=opts)
+        else:
+            self.policy.load_state_dict(weights, strict=True)
+            self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self._apply_configured_schedule()
-        self.buffer.load_state_dict(state["buffer"])
-        self.loss.generator.set_state(state["loss_generator"])
-        restore_rng_state(state["rng"])
+        self._load_rank_state(state)
         ema = load_ema_state(ckpt)
         if self.ema is not None and ema is not None:
             self.ema.module.load_state_dict(
@@ -181,12 +247,15 @@ class _Run:
 
     def save(self, meta: dict[str, Any]) -> Path | None:
         path = None
+        weights, optimizer_state = self._full_states()
+        ranks = self._gather_rank_states()
         if self.ctx.is_main:
             path = save_checkpoint(
                 self.run_dir,
                 self.step,
                 policy=self.policy,
-                trainer_state=self.state(),
+                policy_state=weights,
+                trainer_state=self.state(ranks, optimizer_state),
                 ema_state=self.ema_state(),
                 meta=meta,
                 keep_last=self.cfg.train.keep_last,

@@ -40,13 +40,10 @@ def test_train_writes_checkpoints_and_logs(demo_dir: Path, cache_dir: Path, tmp_
     ):
         assert (last / name).is_file(), name
     state = load_trainer_state(last)  # weights_only: plain tensors and values
-    assert state["step"] == 6 and {
-        "optimizer",
-        "scheduler",
-        "buffer",
-        "rng",
-        "loss_generator",
-    } <= set(state)
+    assert state["step"] == 6 and {"optimizer", "scheduler", "ranks", "world_size"} <= set(state)
+    assert state["world_size"] == 1 and {"buffer", "rng", "loss_generator"} <= set(
+        state["ranks"][0]
+    )
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
         "last",
         "step_00000003",
