@@ -53,7 +53,14 @@ def test_demos_train_resume_evaluate(tmp_path: Path) -> None:
         "train.checkpoint_every=2",
         "train.progress=false",
     ]
-    _run(*train, "train.steps=4")
+    _run(
+        *train, "train.steps=4", "eval.every=4", "eval.episodes=1", "eval.max_steps=5"
+    )  # + in-training eval
+    periodic = json.loads((run / "eval" / "step_00000004" / "results.json").read_text())
+    assert list(periodic["skills"]) == [SKILL] and periodic["protocol"]["max_steps"] == 5
+    assert list((run / "logs").rglob("success_mean.csv")), (
+        "the in-training evaluation was not logged"
+    )
     _run(*train, "train.steps=6", "resume=true")  # continue the same run to 6 steps
     meta = json.loads((run / "checkpoints" / "last" / "meta.json").read_text())
     assert meta["step"] == 6
