@@ -84,6 +84,7 @@ def make_env(
     reward_mode: str | None = None,
     mshab: Mapping[str, str] | None = None,
     seed: int | None = None,
+    seed_range: tuple[int, int] | None = None,
     **gym_kwargs: Any,
 ) -> ManiSkillEnv:
     """Build a TorchRL env (:class:`ManiSkillEnv`) for a ManiSkill, MiniHAB or MS-HAB task.
@@ -103,6 +104,7 @@ def make_env(
         reward_mode: ManiSkill reward mode (``"normalized_dense"``, ``"sparse"``, ...).
         mshab: for MS-HAB ids: ``{"task": "set_table", "split": "train", "target": "all"}``.
         seed: seeds the episode-seed generator (same as calling ``env.set_seed(seed)``).
+        seed_range: ``(low, high)`` the generator draws episode seeds from (default all).
         gym_kwargs: forwarded to ``gym.make``.
 
     Raises:
@@ -165,6 +167,7 @@ def make_env(
         cameras=cameras,
         instruction=instruction,
         ignore_terminations=ignore_terminations,
+        seed_range=seed_range,
     )
     if seed is not None:
         env.set_seed(seed)

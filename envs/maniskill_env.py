@@ -52,6 +52,9 @@ class ManiSkillEnv(EnvBase):
         instruction: language instruction; a string for all sub-envs, a sequence of ``num_envs``
             strings, or ``None`` to read ``gym_env.unwrapped.instruction``.
         ignore_terminations: end episodes only by truncation (``success``/``fail`` still reported).
+        seed_range: ``(low, high)``: episode seeds drawn by the env (``set_seed``) lie in
+            ``[low, high)``, e.g. a split of :mod:`mopa_rl.splits` so that online rollouts never
+            replay a demonstration or evaluation episode. Default: all of ``[0, 2**31)``.
     """
 
     batch_locked = True
@@ -66,6 +69,7 @@ class ManiSkillEnv(EnvBase):
         cameras: Sequence[str] | None = None,
         instruction: str | Sequence[str] | None = None,
         ignore_terminations: bool = False,
+        seed_range: tuple[int, int] | None = None,
     ) -> None:
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {sorted(OBS_MODES)}, got {obs_mode!r}")
@@ -100,6 +104,10 @@ class ManiSkillEnv(EnvBase):
         self._no_fail = torch.zeros(num_envs, dtype=torch.bool, device=device)
         self._make_specs(obs_shapes, info)
         self._seed_rng = np.random.default_rng()
+        low, high = seed_range if seed_range is not None else (0, 2**31)
+        if not 0 <= low < high <= 2**31:
+            raise ValueError(f"seed_range must satisfy 0 <= low < high <= 2**31, got {seed_range}")
+        self.seed_range = (int(low), int(high))
         self._episode_seed = torch.zeros(num_envs, dtype=torch.int64)
 
     # -- public metadata ----------------------------------------------------------------------
@@ -267,7 +275,7 @@ class ManiSkillEnv(EnvBase):
     def _draw_seeds(self, seed: Any, env_idx: torch.Tensor) -> torch.Tensor:
         if seed is None:
             return torch.as_tensor(
-                self._seed_rng.integers(0, 2**31, size=len(env_idx)), dtype=torch.int64
+                self._seed_rng.integers(*self.seed_range, size=len(env_idx)), dtype=torch.int64
             )
         seeds = torch.as_tensor(seed, dtype=torch.int64).reshape(-1).cpu()
         if len(seeds) != len(env_idx):

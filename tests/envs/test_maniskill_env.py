@@ -182,3 +182,18 @@ def test_rgbd_specs_and_camera_frames(rgb_env: ManiSkillEnv) -> None:
     assert depth.shape == (1, 1, 128, 128) and depth.dtype == torch.int16 and depth.max() > 0
     assert "base_camera" not in td["observation", "image"]  # only the embodiment's cameras
     assert td["language_instruction"] == "complete the task: pick cube"
+
+
+def test_seed_range_bounds_the_drawn_episode_seeds() -> None:
+    from mopa_rl.envs import make_env
+
+    env = make_env(
+        "PickCube-v1", obs_mode="state", seed=0, seed_range=(1_100_000_000, 1_100_000_010)
+    )
+    try:
+        seeds = {int(env.reset()["episode_seed"]) for _ in range(12)}
+    finally:
+        env.close()
+    assert seeds <= set(range(1_100_000_000, 1_100_000_010)) and len(seeds) > 1
+    with pytest.raises(ValueError, match="seed_range must satisfy"):
+        make_env("PickCube-v1", obs_mode="state", seed_range=(5, 5))
