@@ -66,7 +66,7 @@ def _ddp_worker(rank: int, port: int, demo_dir: str, cache_dir: str, queue: mp.Q
     )
     from mopa_rl.train.config import TrainConfig
     from mopa_rl.train.distributed import init_distributed, shutdown, wrap_model
-    from mopa_rl.train.loop import _LossForward
+    from mopa_rl.train.run import LossForward
 
     ctx = init_distributed("cpu")
     cfg = TrainConfig(out="unused")
@@ -79,7 +79,7 @@ def _ddp_worker(rank: int, port: int, demo_dir: str, cache_dir: str, queue: mp.Q
     buffer = make_train_buffer(cfg.data, ctx, progress=False)
     torch.manual_seed(0)  # same initial weights on both ranks (DDP also broadcasts rank 0's)
     policy = make_train_policy(cfg, buffer, ctx)
-    model = wrap_model(_LossForward(make_loss(policy, 123 + rank, ctx.device)), ctx)
+    model = wrap_model(LossForward(make_loss(policy, 123 + rank, ctx.device)), ctx)
     opt = make_optimizer(policy, cfg.optim)
     first = None
     for _ in range(2):
