@@ -1,8 +1,9 @@
 """MiniHAB: a download-free household suite mirroring ManiSkill-HAB (Fetch, cameras, 42-D state, 11-D actions).
 
 Importing this package registers the skill env ids with ManiSkill (``MiniHAB-PickApple-v0``,
-``MiniHAB-PickBowl-v0``, ``MiniHAB-PlaceApple-v0``, ``MiniHAB-PlaceBowl-v0``); ``SUITES`` lists
-them per suite. Build one with :func:`mopa_rl.envs.make_env` and label any of its states with
+``MiniHAB-PickBowl-v0``, ``MiniHAB-PlaceApple-v0``, ``MiniHAB-PlaceBowl-v0``,
+``MiniHAB-OpenFridge-v0``, ``MiniHAB-OpenDrawer-v0``, ``MiniHAB-CloseDrawer-v0``); ``SUITES``
+lists them per suite. Build one with :func:`mopa_rl.envs.make_env` and label any of its states with
 :func:`make_expert` (or, inside worker processes, the :class:`ExpertLabel` transform).
 """
 
@@ -10,7 +11,16 @@ from .suites import MAX_EPISODE_STEPS, SKILLS, SUITES, SkillSpec, suite_skills  
 from .env import MiniHABEnv
 from .expert_label import EXPERT_ACTION_KEY, ExpertLabel
 from .experts import MiniHABExpert, make_expert
-from .skills import SKILL_ENVS, PickAppleEnv, PickBowlEnv, PlaceAppleEnv, PlaceBowlEnv
+from .skills import (
+    SKILL_ENVS,
+    CloseDrawerEnv,
+    OpenDrawerEnv,
+    OpenFridgeEnv,
+    PickAppleEnv,
+    PickBowlEnv,
+    PlaceAppleEnv,
+    PlaceBowlEnv,
+)
 
 __all__ = [
     "EXPERT_ACTION_KEY",
@@ -18,9 +28,12 @@ __all__ = [
     "SKILLS",
     "SKILL_ENVS",
     "SUITES",
+    "CloseDrawerEnv",
     "ExpertLabel",
     "MiniHABEnv",
     "MiniHABExpert",
+    "OpenDrawerEnv",
+    "OpenFridgeEnv",
     "PickAppleEnv",
     "PickBowlEnv",
     "PlaceAppleEnv",

@@ -1,7 +1,8 @@
-"""MS-HAB's success and fail checks for Pick and Place, plus MiniHAB's dense reward.
+"""MS-HAB's success and fail checks for Pick, Place, Open and Close, plus MiniHAB's dense rewards.
 
 The checks follow ``mshab/envs/sequential_task.py`` (``_pick_check_success``,
-``_place_check_success``) with MS-HAB's thresholds, and fix two ManiSkill pitfalls:
+``_place_check_success``, ``_open_check_success``, ``_close_check_success``) with MS-HAB's
+thresholds, and fix two ManiSkill pitfalls:
 
 - ``Fetch.is_static`` compares *signed* velocities, so any negative velocity passes; we compare
   absolute values.
@@ -19,10 +20,15 @@ from dataclasses import dataclass
 import torch
 
 __all__ = [
+    "CLOSE",
+    "OPEN",
     "PICK",
     "PLACE",
     "CheckConfig",
+    "articulation_checks",
+    "articulation_reward",
     "is_static",
+    "joint_fraction",
     "pick_checks",
     "pick_reward",
     "place_checks",
@@ -54,6 +60,8 @@ class CheckConfig:
 
 PICK = CheckConfig(cumulative_force_limit=5000.0)
 PLACE = CheckConfig(cumulative_force_limit=7500.0)
+OPEN = CheckConfig(cumulative_force_limit=10_000.0)
+CLOSE = CheckConfig(cumulative_force_limit=10_000.0)
 
 
 def is_static(qvel: torch.Tensor, cfg: CheckConfig) -> torch.Tensor:
@@ -151,6 +159,56 @@ def place_checks(
     return checks
 
 
+def joint_fraction(joint_qpos: torch.Tensor, joint_limits: torch.Tensor) -> torch.Tensor:
+    """How far along its range a joint is: ``(B,)`` and limits ``(B, 2)`` -> ``(B,)`` (0 closed)."""
+    lo, hi = joint_limits[:, 0], joint_limits[:, 1]
+    return (joint_qpos - lo) / (hi - lo)
+
+
+def articulation_checks(
+    verb: str,
+    fraction: torch.Tensor,
+    threshold: float,
+    is_grasped: torch.Tensor,
+    tcp_pos: torch.Tensor,
+    ee_rest_pos: torch.Tensor,
+    qpos: torch.Tensor,
+    qvel: torch.Tensor,
+    cumulative_force: torch.Tensor,
+    cfg: CheckConfig,
+) -> dict[str, torch.Tensor]:
+    """MS-HAB Open / Close: the joint beyond ``threshold`` of its range (Open: above 0.9, the
+    fridge 0.75; Close: below 0.01), then end effector and arm at rest, static, force within limit.
+    Holding the handle is reported (``is_grasped``), not required.
+
+    Args:
+        verb: ``"open"`` (check ``"articulation_open"``) or ``"close"`` (``"articulation_closed"``).
+        fraction: ``(B,)`` the joint's position as a fraction of its range (:func:`joint_fraction`).
+        The rest as in :func:`pick_checks`.
+    """
+    if verb == "open":
+        key, done = "articulation_open", fraction > threshold
+    elif verb == "close":
+        key, done = "articulation_closed", fraction < threshold
+    else:
+        raise ValueError(f"articulation checks are for 'open' or 'close', got {verb!r}")
+    checks = {
+        "is_grasped": is_grasped,
+        key: done,
+        **_common(tcp_pos, ee_rest_pos, qvel, cumulative_force, cfg),
+    }
+    # MS-HAB holds Open/Close to the non-grasping rest tolerance (0.2 rad, torso 1 cm).
+    checks["robot_rest"] = robot_at_rest(qpos, grasping=False, cfg=cfg)
+    checks["success"] = (
+        done
+        & checks["ee_rest"]
+        & checks["robot_rest"]
+        & checks["is_static"]
+        & checks["cumulative_force_within_limit"]
+    )
+    return checks
+
+
 def _closeness(d: torch.Tensor, scale: float) -> torch.Tensor:
     return 1.0 - torch.tanh(scale * d)
 
@@ -194,4 +252,31 @@ def place_reward(
     settled = (checks["robot_rest"] & checks["is_static"]).float()
     released = torch.where(checks["obj_at_goal"], 3.0 + rest + settled, torch.zeros_like(rest))
     reward = torch.where(checks["is_grasped"], nav + place, released)
+    return torch.where(checks["success"], torch.full_like(reward, 5.0), reward)
+
+
+def articulation_reward(
+    checks: dict[str, torch.Tensor],
+    done_key: str,
+    progress: torch.Tensor,
+    base_xy: torch.Tensor,
+    handle_pos: torch.Tensor,
+    tcp_pos: torch.Tensor,
+    ee_rest_pos: torch.Tensor,
+) -> torch.Tensor:
+    """Staged dense reward in [0, 5] ``(B,)`` for Open/Close: reach the handle, move the joint,
+    return to rest.
+
+    ``progress`` ``(B,)`` in [0, 1] is the fraction of the way from the start to the threshold.
+    Not there yet: ``nav + reach + grasped`` (reach and nav in [0, 1]) ``+ 2 * progress``; past the
+    threshold: ``3 + rest + [arm at rest and static]``; success: 5.
+    """
+    nav = _closeness(
+        (torch.linalg.norm(base_xy - handle_pos[:, :2], dim=1) - 0.8).clamp(min=0), 2.0
+    )
+    reach = _closeness(torch.linalg.norm(tcp_pos - handle_pos, dim=1), 5.0)
+    moving = 0.5 * (nav + reach) + 0.5 * checks["is_grasped"].float() + 1.5 * progress.clamp(0, 1)
+    rest = _closeness(torch.linalg.norm(tcp_pos - ee_rest_pos, dim=1), 5.0)
+    settled = (checks["robot_rest"] & checks["is_static"]).float()
+    reward = torch.where(checks[done_key], 3.0 + rest + settled, moving)
     return torch.where(checks["success"], torch.full_like(reward, 5.0), reward)

@@ -3,7 +3,9 @@
 Observation layout is MS-HAB's: ``agent/qpos`` and ``agent/qvel`` without Fetch's three virtual base
 joints (12 each), ``extra/{tcp_pose_wrt_base (7), obj_pose_wrt_base (7), goal_pos_wrt_base (3),
 is_grasped (1)}``, cameras ``fetch_head``/``fetch_hand`` (128x128, from the Fetch agent). As in
-MS-HAB, Pick skills have no goal position (zeros); Place skills give the goal.
+MS-HAB, Pick skills have no goal position (zeros); Place skills give the goal. Open/Close skills
+(the drawer, the fridge door) give the handle's pose as the object pose and, as MS-HAB does for
+articulations, the handle's position as the goal position.
 
 Randomization is a function of the episode seed. With one env per process (the CPU backend) the
 scene is rebuilt on every reset (``reconfiguration_freq=1``), so sizes and colours are redrawn
@@ -33,7 +35,9 @@ from mani_skill.utils.structs.pose import vectorize_pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from . import checks as C
-from .episode import EpisodeLayout, sample_layout
+from .episode import EpisodeLayout, sample_furniture_layout, sample_layout
+from .furniture import CLOSE_FRAC
+from .furniture_target import FurnitureTarget
 from .grasps import grasp_in_gripper, held_finger_opening
 from .objects import ObjectSet, sample_objects
 from .scene import build_goal_marker, build_kitchen, build_objects
@@ -42,11 +46,13 @@ from .suites import SkillSpec
 __all__ = ["MiniHABEnv"]
 
 _FINGERS = ("l_gripper_finger_link", "r_gripper_finger_link")
-# is_grasped also needs the object this close to the gripper (metres from the tcp to its origin).
-_GRASP_REACH = {"apple": 0.06, "bowl": 0.16}
+# is_grasped also needs the object this close to the gripper (metres from the tcp to its origin;
+# for a handle, to its grasp point: the door's bar is long, the fingers may hold it anywhere).
+_GRASP_REACH = {"apple": 0.06, "bowl": 0.16, "drawer": 0.16, "fridge": 0.3}
 # Below this height an object has fallen to the floor (every receptacle top is higher).
 _FLOOR_Z = 0.3
-_FORCE_LIMITS = {"pick": C.PICK, "place": C.PLACE}
+_FORCE_LIMITS = {"pick": C.PICK, "place": C.PLACE, "open": C.OPEN, "close": C.CLOSE}
+_ARTICULATED = ("open", "close")
 # A full garbage collection on every this many scene rebuilds (see MiniHABEnv._clear).
 _FULL_GC_EVERY = 20
 
@@ -99,9 +105,29 @@ class MiniHABEnv(BaseEnv):
         return self.skill.instruction
 
     @property
+    def articulated(self) -> bool:
+        """Whether the skill opens or closes a piece of furniture (else it picks or places)."""
+        return self.skill.verb in _ARTICULATED
+
+    @property
     def target(self) -> Actor:
-        """The skill's object actor (batched over sub-envs)."""
+        """Pick/Place: the skill's object actor (batched over sub-envs)."""
+        if self.articulated:
+            raise AttributeError(
+                f"{self.skill.env_id} moves the {self.skill.obj}: use furniture / target_pose()"
+            )
         return self.objs[self.skill.obj]
+
+    @property
+    def furniture(self) -> FurnitureTarget:
+        """Open/Close: the drawer or fridge door the skill works on."""
+        if not self.articulated:
+            raise AttributeError(f"{self.skill.env_id} has no articulated target")
+        return self._furniture
+
+    def target_pose(self) -> Pose:
+        """World pose of what the skill manipulates: the object, or the handle ``(B, 7)``."""
+        return self.furniture.handle_pose() if self.articulated else self.target.pose
 
     @property
     def object_sets(self) -> list[ObjectSet]:
@@ -178,9 +204,12 @@ class MiniHABEnv(BaseEnv):
         self.kitchen = build_kitchen(self.scene, rngs[0])
         self._object_sets = [sample_objects(rngs[i]) for i in range(self.num_envs)]
         self.objs = build_objects(self, self._object_sets)
+        if self.articulated:
+            self._furniture = FurnitureTarget.of(self.kitchen, self.skill.obj)
         self.goal_marker = build_goal_marker(self.scene, "goal", 0.03, (0.1, 0.9, 0.2, 0.6))
         self._hidden_objects.append(self.goal_marker)
         self.goal_pos = torch.zeros(self.num_envs, 3, device=self.device)
+        self._start_fraction = torch.zeros(self.num_envs, device=self.device)
         self._initially_grasped = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
 
     def _load_lighting(self, options: dict) -> None:
@@ -201,19 +230,21 @@ class MiniHABEnv(BaseEnv):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict) -> None:
         idx = env_idx.tolist()
         rngs = self._sub_env_rngs(salt=2, idx=idx)
+        sample = sample_furniture_layout if self.articulated else sample_layout
         for i in idx:
-            self._layouts[i] = sample_layout(
+            self._layouts[i] = sample(
                 rngs[i], self.skill.verb, self.skill.obj, self._object_sets[i]
             )
         layouts = [self._layouts[i] for i in idx]
         with torch.device(self.device):
             self._place_robot(layouts)
             self._place_objects(layouts)
+            self._set_furniture(env_idx, layouts)
             goals = [lay.goal if lay.goal is not None else np.zeros(3) for lay in layouts]
             self.goal_pos[env_idx] = torch.tensor(np.stack(goals), dtype=torch.float32)
-            # Shown in third-person renders only; Pick has no goal, so it goes under the floor.
+            # Shown in third-person renders only; only Place has a goal, others hide it.
             marker = self.goal_pos[env_idx].clone()
-            if self.skill.verb == "pick":
+            if self.skill.verb != "place":
                 marker[:, 2] = -1.0
             self.goal_marker.set_pose(Pose.create_from_pq(p=marker))
             if self.skill.verb == "place":
@@ -244,6 +275,19 @@ class MiniHABEnv(BaseEnv):
             actor.set_pose(Pose.create_from_pq(p=torch.tensor(p), q=torch.tensor(q)))
             actor.set_linear_velocity(torch.zeros(len(layouts), 3))
             actor.set_angular_velocity(torch.zeros(len(layouts), 3))
+
+    def _set_furniture(self, env_idx: torch.Tensor, layouts: list[EpisodeLayout]) -> None:
+        """Drawer and fridge door closed, except the skill's target at the layout's joint position."""
+        n = len(layouts)
+        for art in (self.kitchen.counter, self.kitchen.fridge):
+            art.set_qpos(torch.zeros(n, art.max_dof))
+            art.set_qvel(torch.zeros(n, art.max_dof))
+        if self.articulated:
+            q = torch.tensor([lay.joint for lay in layouts], dtype=torch.float32)
+            self.furniture.set_qpos(env_idx, q)
+            self._start_fraction[env_idx] = C.joint_fraction(
+                q, self.furniture.limits()[env_idx]
+            ).to(self._start_fraction.dtype)
 
     def _put_object_in_gripper(self, env_idx: torch.Tensor) -> None:
         """Place: the object as a top-down Pick leaves it, fingers closed on it, arm at rest."""
@@ -279,12 +323,12 @@ class MiniHABEnv(BaseEnv):
         return torch.where(steps > 0, force, torch.zeros_like(force))
 
     def is_grasped(self) -> torch.Tensor:
-        """``(B,)``: fingers hold the skill's object (MS-HAB's 30 degree contact test), it is near
-        the gripper, and at step 0 the episode's initial state decides (stale contacts)."""
-        obj = self.target
-        contacts = self.agent.is_grasping(obj, max_angle=C.PICK.grasp_max_angle)
+        """``(B,)``: fingers hold the skill's object or handle (MS-HAB's 30 degree contact test), it
+        is near the gripper, and at step 0 the episode's initial state decides (stale contacts)."""
+        body = self.furniture.link if self.articulated else self.target
+        contacts = self.agent.is_grasping(body, max_angle=C.PICK.grasp_max_angle)
         near = (
-            torch.linalg.norm(obj.pose.p - self.agent.tcp.pose.p, dim=1)
+            torch.linalg.norm(self.target_pose().p - self.agent.tcp.pose.p, dim=1)
             < _GRASP_REACH[self.skill.obj]
         )
         fresh = self.elapsed_steps > 0
@@ -307,15 +351,30 @@ class MiniHABEnv(BaseEnv):
             cumulative_force=self.robot_cumulative_force,
             cfg=_FORCE_LIMITS[self.skill.verb],
         )
-        obj_pos = self.target.pose.p
-        if self.skill.verb == "pick":
-            info = C.pick_checks(**args)
+        if self.articulated:
+            info = self._articulation_checks(args)
+            info["fail"] = ~info["cumulative_force_within_limit"]
         else:
-            info = C.place_checks(obj_pos=obj_pos, goal_pos=self.goal_pos, **args)
-        info["obj_dropped"] = obj_pos[:, 2] < _FLOOR_Z
-        info["fail"] = ~info["cumulative_force_within_limit"] | info["obj_dropped"]
+            obj_pos = self.target.pose.p
+            if self.skill.verb == "pick":
+                info = C.pick_checks(**args)
+            else:
+                info = C.place_checks(obj_pos=obj_pos, goal_pos=self.goal_pos, **args)
+            info["obj_dropped"] = obj_pos[:, 2] < _FLOOR_Z
+            info["fail"] = ~info["cumulative_force_within_limit"] | info["obj_dropped"]
         info["robot_force"] = force
         info["robot_cumulative_force"] = self.robot_cumulative_force.clone()
+        return info
+
+    def _articulation_checks(self, args: dict[str, Any]) -> dict[str, torch.Tensor]:
+        """MS-HAB's Open/Close checks on the target joint, plus the joint's position for logs."""
+        f = self.furniture
+        q = f.qpos()
+        fraction = C.joint_fraction(q, f.limits())
+        threshold = f.spec.open_frac if self.skill.verb == "open" else CLOSE_FRAC
+        info = C.articulation_checks(self.skill.verb, fraction, threshold, **args)
+        info["articulation_qpos"] = q
+        info["articulation_fraction"] = fraction
         return info
 
     # -- observations -----------------------------------------------------------------------
@@ -329,11 +388,14 @@ class MiniHABEnv(BaseEnv):
     def _get_obs_extra(self, info: dict) -> dict[str, torch.Tensor]:
         base_inv = self.agent.base_link.pose.inv()
         goal = torch.zeros(self.num_envs, 3, device=self.device)
+        obj = base_inv * self.target_pose()
         if self.skill.verb == "place":
             goal = (base_inv * Pose.create_from_pq(p=self.goal_pos)).p
+        elif self.articulated:  # MS-HAB's Open/Close goal: the handle's position
+            goal = obj.p
         return {
             "tcp_pose_wrt_base": vectorize_pose(base_inv * self.agent.tcp.pose),
-            "obj_pose_wrt_base": vectorize_pose(base_inv * self.target.pose),
+            "obj_pose_wrt_base": vectorize_pose(obj),
             "goal_pos_wrt_base": goal,
             "is_grasped": info["is_grasped"],
         }
@@ -343,13 +405,27 @@ class MiniHABEnv(BaseEnv):
         """Staged reward in [0, 5] (see :mod:`.checks`)."""
         common = dict(
             base_xy=self.agent.base_link.pose.p[:, :2],
-            obj_pos=self.target.pose.p,
+            obj_pos=self.target_pose().p,
             tcp_pos=self.agent.tcp_pose.p,
             ee_rest_pos=self.ee_rest_world_pos(),
         )
+        if self.articulated:
+            return self._articulation_reward(info, common)
         if self.skill.verb == "pick":
             return C.pick_reward(info, **common)
         return C.place_reward(info, goal_pos=self.goal_pos, **common)
+
+    def _articulation_reward(self, info: dict, common: dict[str, torch.Tensor]) -> torch.Tensor:
+        f0 = self._start_fraction
+        if self.skill.verb == "open":
+            target = self.furniture.spec.open_frac
+            progress = (info["articulation_fraction"] - f0) / (target - f0)
+            key = "articulation_open"
+        else:
+            progress = (f0 - info["articulation_fraction"]) / (f0 - CLOSE_FRAC).clamp(min=1e-6)
+            key = "articulation_closed"
+        common["handle_pos"] = common.pop("obj_pos")
+        return C.articulation_reward(info, key, progress, **common)
 
     def compute_normalized_dense_reward(
         self, obs: Any, action: torch.Tensor, info: dict

@@ -9,6 +9,10 @@ the env), so ``reset(seed=s)`` rebuilds exactly the same episode. Guarantees it 
   from the edge to it;
 - the robot starts 1 to 2.5 m from the target, with a random heading, its footprint clear of
   furniture and walls, and a straight drive to the approach corridor that is clear as well.
+
+Open/Close skills (:func:`sample_furniture_layout`): the target is the handle of the drawer or the
+fridge door, the objects are scenery on the counter and table, and Close Drawer starts with the
+drawer open (70 to 100% of its travel; the open drawer is an obstacle for the start and the path).
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .furniture import DRAWER, FRIDGE, furniture
 from .layout import (
     COUNTER,
     FIXTURES,
@@ -33,7 +38,7 @@ from .layout import (
 )
 from .objects import ObjectSet
 
-__all__ = ["EpisodeLayout", "ObjectPose", "sample_layout"]
+__all__ = ["EpisodeLayout", "ObjectPose", "sample_furniture_layout", "sample_layout"]
 
 #: How deep (metres from the accessible edge) a target's centre may lie.
 TARGET_DEPTH = (0.11, 0.25)
@@ -48,6 +53,8 @@ PATH_CLEARANCE = 0.42
 #: The arm at rest (and a held object) reaches this far ahead of the base centre; turning in place
 #: sweeps that circle at about 1.2 m height, above every fixture top but not clear of walls.
 ARM_SWEEP = 0.72
+#: Close Drawer starts with the drawer open this fraction of its travel.
+CLOSE_START_OPEN = (0.7, 1.0)
 _MAX_TRIES = 500
 
 
@@ -65,15 +72,17 @@ class EpisodeLayout:
 
     Attributes:
         robot: base start ``(x, y, yaw)``.
-        target: the Pick object's or Place goal's placement.
+        target: the Pick object's or Place goal's placement (Open/Close: the handle's).
         goal: Place only: goal position (where the held object's origin must end up), world frame.
         objects: poses of every object resting on furniture (the held object of Place is absent).
+        joint: Open/Close: the initial joint position of the drawer or fridge door.
     """
 
     robot: np.ndarray
     target: Placement
     goal: np.ndarray | None
     objects: dict[str, ObjectPose] = field(default_factory=dict)
+    joint: float = 0.0
 
 
 def _sample_target(rng: np.random.Generator, fixture: Fixture) -> Placement:
@@ -117,22 +126,29 @@ def _free_spot(
     return None
 
 
-def _sample_start(rng: np.random.Generator, target: Placement) -> np.ndarray:
-    stand = stand_pose(target.xy, target.fixture, target.side)
+def _sample_start(
+    rng: np.random.Generator,
+    target_xy: np.ndarray,
+    stand: np.ndarray,
+    extra: tuple[Fixture, ...] = (),
+) -> np.ndarray:
+    """A start ``START_DISTANCE`` from ``target_xy`` with a clear drive to ``stand``'s corridor
+    (``extra``: obstacles besides the fixed ones)."""
     a = approach_point(stand)
+    obstacles = OBSTACLES + extra
     for _ in range(_MAX_TRIES):
         r, phi = rng.uniform(*START_DISTANCE), rng.uniform(-np.pi, np.pi)
-        xy = target.xy + r * np.array([np.cos(phi), np.sin(phi)])
-        if not in_room(xy, ARM_SWEEP) or any(f.contains(xy, START_CLEARANCE) for f in OBSTACLES):
+        xy = target_xy + r * np.array([np.cos(phi), np.sin(phi)])
+        if not in_room(xy, ARM_SWEEP) or any(f.contains(xy, START_CLEARANCE) for f in obstacles):
             continue
         if FRIDGE_SLOT.contains(xy, ARM_SWEEP):  # tall: the sweeping arm would hit it
             continue
-        if not path_is_clear(xy, a, PATH_CLEARANCE):
+        if not path_is_clear(xy, a, PATH_CLEARANCE, extra=extra):
             continue
         return np.array([xy[0], xy[1], rng.uniform(-np.pi, np.pi)])
     raise RuntimeError(
-        f"no free robot start found for target {target.xy.tolist()} on {target.fixture.name!r} "
-        f"after {_MAX_TRIES} tries (layout constants leave no room?)"
+        f"no free robot start found for target {np.asarray(target_xy).tolist()} after "
+        f"{_MAX_TRIES} tries (layout constants leave no room?)"
     )
 
 
@@ -168,9 +184,33 @@ def sample_layout(
     placed = [
         (target.xy, max(specs[n].footprint for n in fixed) if fixed else specs[obj].footprint)
     ]
+    rest = {n: s for n, s in specs.items() if n not in poses and not (verb == "place" and n == obj)}
+    _scatter(rng, rest, poses, placed, target)
+    stand = stand_pose(target.xy, target.fixture, target.side)
+    return EpisodeLayout(
+        robot=_sample_start(rng, target.xy, stand), target=target, goal=goal, objects=poses
+    )
+
+
+def _scenery(
+    rng: np.random.Generator, objects: ObjectSet, target: Placement
+) -> dict[str, ObjectPose]:
+    """Every object on a free spot of the counter or table (Open/Close: nothing is manipulated)."""
+    poses: dict[str, ObjectPose] = {}
+    _scatter(rng, objects.all(), poses, [], target)
+    return poses
+
+
+def _scatter(
+    rng: np.random.Generator,
+    specs: dict,
+    poses: dict[str, ObjectPose],
+    placed: list[tuple[np.ndarray, float]],
+    target: Placement,
+) -> None:
+    """Put each of ``specs`` on a free spot of a fixture top (into ``poses``; ``placed`` holds the
+    footprints taken so far and grows)."""
     for name, spec in specs.items():
-        if name in poses or (verb == "place" and name == obj):
-            continue
         spot = _free_spot(rng, spec.footprint, placed, target)
         if spot is None:  # the tops are full: stand it on the floor in a corner, out of the way
             fixture_h, xy = 0.0, np.array([ROOM[1] - 0.3, ROOM[2] + 0.3 + 0.3 * len(poses)])
@@ -180,4 +220,39 @@ def sample_layout(
             np.array([*xy, fixture_h + spec.bottom_offset]), float(rng.uniform(-np.pi, np.pi))
         )
         placed.append((xy, spec.footprint))
-    return EpisodeLayout(robot=_sample_start(rng, target), target=target, goal=goal, objects=poses)
+
+
+def _open_drawer_obstacle(q: float) -> Fixture:
+    """Footprint of the drawer pulled out ``q`` metres (front panel and handle)."""
+    d = DRAWER
+    y0 = d.handle_at(q)[1] - d.handle.radius
+    return Fixture(
+        "open_drawer",
+        center=(d.center_x, (y0 + d.front_y) / 2),
+        size=(2 * d.half_width, d.front_y - y0),
+        height=d.z[1],
+        access=("-y",),
+    )
+
+
+def sample_furniture_layout(
+    rng: np.random.Generator, verb: str, name: str, objects: ObjectSet
+) -> EpisodeLayout:
+    """Sample one Open/Close episode of ``name`` (``"drawer"``/``"fridge"``).
+
+    Open: the articulation starts closed; Close (drawer only): open by a fraction
+    :data:`CLOSE_START_OPEN` of its travel. The robot starts 1 to 2.5 m from the handle.
+    """
+    if verb not in ("open", "close"):
+        raise ValueError(f"verb must be 'open' or 'close', got {verb!r}")
+    spec = furniture(name)
+    if verb == "close" and spec is FRIDGE:
+        raise ValueError("MiniHAB has no Close Fridge skill (MoPA's SetTable closes the drawer)")
+    joint = 0.0 if verb == "open" else float(rng.uniform(*CLOSE_START_OPEN)) * spec.limits[1]
+    handle = spec.handle_at(joint)
+    fixture = COUNTER if spec is DRAWER else FRIDGE_SLOT
+    target = Placement(fixture, "-y", handle[:2].copy())
+    poses = _scenery(rng, objects, target)
+    extra = (_open_drawer_obstacle(joint),) if spec is DRAWER and joint > 0 else ()
+    robot = _sample_start(rng, handle[:2], spec.stand(joint), extra)
+    return EpisodeLayout(robot=robot, target=target, goal=None, objects=poses, joint=joint)

@@ -58,13 +58,25 @@ def arm_qpos(qpos: np.ndarray) -> np.ndarray:
 
 
 def joint_action(
-    qpos: np.ndarray, arm_target: np.ndarray, torso_target: float = TORSO_REST
+    qpos: np.ndarray,
+    arm_target: np.ndarray,
+    torso_target: float = TORSO_REST,
+    coordinated: bool = False,
 ) -> tuple[np.ndarray, float]:
-    """Normalized arm ``(7,)`` and torso actions driving ``qpos (15,)`` toward the targets."""
+    """Normalized arm ``(7,)`` and torso actions driving ``qpos (15,)`` toward the targets.
+
+    ``coordinated`` scales the arm's command as a whole instead of clipping each joint: the
+    joints then arrive together along a straight line in joint space, which keeps the gripper
+    near the straight Cartesian line between nearby targets (clipped joints each run at full
+    speed and bend that path, by up to 20 cm near the arm's full reach).
+    """
     err = np.asarray(arm_target) - arm_qpos(qpos)
     # The two roll joints are continuous: take the short way round.
     err[[2, 4, 6]] = (err[[2, 4, 6]] + np.pi) % (2 * np.pi) - np.pi
-    arm = np.clip(_ARM_GAIN * err, -1.0, 1.0)
+    arm = _ARM_GAIN * err
+    if coordinated:
+        arm = arm / max(1.0, float(np.abs(arm).max()))
+    arm = np.clip(arm, -1.0, 1.0)
     torso = float(np.clip(_TORSO_GAIN * (torso_target - qpos[_TORSO_QPOS]), -1.0, 1.0))
     return arm, torso
 

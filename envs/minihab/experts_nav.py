@@ -14,7 +14,7 @@ import numpy as np
 
 from .layout import APPROACH_BACKOFF, approach_point, wrap_angle
 
-__all__ = ["BaseCommand", "NavConfig", "drive_to"]
+__all__ = ["BaseCommand", "NavConfig", "TrackConfig", "drive_to", "track_pose"]
 
 
 @dataclass(frozen=True)
@@ -32,7 +32,8 @@ class NavConfig:
     arrive_along: float = 0.03
     arrive_lateral: float = 0.05  # the arm works in the current base frame: a few cm are fine
     arrive_yaw: float = 0.05
-    reverse_speed: float = 0.15  # backing up to retry a corridor entered too far to the side
+    reverse_speed: float = 0.25  # backing up to retry a corridor entered too far to the side
+    corridor_heading: float = 1.2  # entered facing further off than this, the corridor is left
     v_full_scale: float = 1.0  # base action 1 = this forward speed (ManiSkill's Fetch: 1 m/s)
     w_full_scale: float = 3.14  # base action 1 = this yaw rate (ManiSkill's Fetch: 3.14 rad/s)
 
@@ -58,16 +59,24 @@ def _follow_corridor(
     along: float, lateral: float, yaw_rel: float, distance: float, cfg: NavConfig
 ) -> BaseCommand:
     """Steer onto the corridor's centre line while closing the distance (``yaw_rel``: heading
-    relative to the stand pose). Too far to the side near the end, the base backs up: without
-    lateral motion it cannot correct an offset without room to drive."""
+    relative to the stand pose).
+
+    Without lateral motion the base cannot fix a sideways offset without room to drive: too far
+    to the side near the end, and not already steering it out, the base backs up straight until
+    there is room (more for a larger offset), then drives in again. Testing whether the current
+    heading already fixes the offset keeps the two from alternating every few steps.
+    """
     if abs(along) < cfg.arrive_along and abs(lateral) < cfg.arrive_lateral:
         err = -yaw_rel  # at the spot: only the final heading is left
         return BaseCommand(*_command(0.0, cfg.k_w * err, cfg), False, err, distance)
-    if abs(lateral) >= cfg.arrive_lateral and along > -0.1:
-        err = float(wrap_angle(np.arctan2(lateral, cfg.lookahead) - yaw_rel))
+    remaining = -along
+    predicted = lateral + max(remaining, 0.0) * float(np.tan(np.clip(yaw_rel, -1.2, 1.2)))
+    cramped = remaining < 0.1 + 3.0 * abs(lateral)
+    if abs(lateral) >= cfg.arrive_lateral and abs(predicted) >= cfg.arrive_lateral and cramped:
+        err = -yaw_rel
         return BaseCommand(*_command(-cfg.reverse_speed, cfg.k_w * err, cfg), False, err, distance)
-    err = float(wrap_angle(np.arctan2(-lateral, max(cfg.lookahead, -along)) - yaw_rel))
-    v = 0.0 if abs(err) > cfg.turn_in_place else _speed(-along, cfg) * np.cos(err)
+    err = float(wrap_angle(np.arctan2(-lateral, max(cfg.lookahead, remaining)) - yaw_rel))
+    v = 0.0 if abs(err) > cfg.turn_in_place else _speed(remaining, cfg) * np.cos(err)
     return BaseCommand(*_command(v, cfg.k_w * err, cfg), False, err, distance)
 
 
@@ -88,13 +97,56 @@ def drive_to(base: np.ndarray, stand: np.ndarray, cfg: NavConfig = NavConfig()) 
     if abs(along) < cfg.arrive_along and on_line and abs(yaw_err) < cfg.arrive_yaw:
         return BaseCommand(0.0, 0.0, True, 0.0, distance)
     in_corridor = -(APPROACH_BACKOFF + 0.2) <= along <= 0.05 and abs(lateral) <= cfg.corridor_width
-    if in_corridor:
+    # Come in facing away (from the fixture's side), following the corridor would back up and
+    # turn for long: go round through the approach point instead. At the spot, just turn.
+    facing = abs(yaw_err) < cfg.corridor_heading or (abs(along) < 0.05 and on_line)
+    if in_corridor and facing:
         return _follow_corridor(
             along, lateral, float(wrap_angle(base[2] - stand[2])), distance, cfg
         )
     target = approach_point(stand)
     to_target = target - base[:2]
-    err = float(wrap_angle(np.arctan2(to_target[1], to_target[0]) - base[2]))
     d = float(np.linalg.norm(to_target))
+    if d < 0.1:  # at the approach point: face down the corridor
+        return BaseCommand(*_command(0.0, cfg.k_w * yaw_err, cfg), False, yaw_err, distance)
+    err = float(wrap_angle(np.arctan2(to_target[1], to_target[0]) - base[2]))
     v = 0.0 if abs(err) > cfg.turn_in_place else _speed(d, cfg) * np.cos(err)
     return BaseCommand(*_command(v, cfg.k_w * err, cfg), False, err, distance)
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Gains of :func:`track_pose` (per metre / radian of error) and speed limits."""
+
+    k_along: float = 4.0
+    k_yaw: float = 4.0
+    k_lateral: float = 8.0
+    v_max: float = 1.0
+    w_max: float = 1.5
+
+
+def track_pose(
+    base: np.ndarray,
+    ref: np.ndarray,
+    feedforward: tuple[float, float] = (0.0, 0.0),
+    cfg: TrackConfig = TrackConfig(),
+    nav: NavConfig = NavConfig(),
+) -> tuple[float, float]:
+    """Normalized ``(forward, yaw)`` keeping base pose ``(x, y, yaw)`` on a moving ``ref``, forward
+    or backward (a Kanayama-style tracker: unlike :func:`drive_to` it never turns around).
+
+    ``feedforward`` is the reference's own ``(forward m/s, yaw rad/s)``; the feedback on the pose
+    error comes on top. The furniture experts move ``ref`` with the joint of the drawer or door
+    the robot holds, and feed its measured rate forward.
+    """
+    c, s = np.cos(base[2]), np.sin(base[2])
+    d = np.asarray(ref[:2]) - base[:2]
+    along, lateral = float(c * d[0] + s * d[1]), float(-s * d[0] + c * d[1])
+    v = feedforward[0] + cfg.k_along * along
+    # Sideways errors are fixed by steering while moving; the sign of v flips the steering when
+    # reversing (backing up with a right turn moves the base to the left).
+    w = feedforward[1] + cfg.k_yaw * float(wrap_angle(ref[2] - base[2]))
+    w += cfg.k_lateral * v * lateral
+    v = float(np.clip(v, -cfg.v_max, cfg.v_max))
+    w = float(np.clip(w, -cfg.w_max, cfg.w_max))
+    return v / nav.v_full_scale, w / nav.w_full_scale

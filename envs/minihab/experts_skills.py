@@ -47,32 +47,40 @@ _NEAR = (0.05, 0.07, 0.07)  # along (m), lateral (m), yaw (rad): the base counts
 @dataclass(frozen=True)
 class Decision:
     """One step's choice: a phase name (for logs and tests), arm joint targets ``(7,)``, the
-    gripper target (+1 open, -1 squeeze) and the base command ``(forward, yaw)``."""
+    gripper target (+1 open, -1 squeeze), the base command ``(forward, yaw)`` and whether the arm
+    joints move in step (:func:`~.experts_arm.joint_action`)."""
 
     phase: str
     arm: np.ndarray
     gripper: float
     base: tuple[float, float] = (0.0, 0.0)
+    coordinated: bool = False
 
     def action(self, s: Snapshot) -> np.ndarray:
         """The 11-D action ``[arm 7, gripper, torso, base forward, base yaw]`` in [-1, 1]."""
-        arm, torso = joint_action(s.qpos, self.arm)
+        arm, torso = joint_action(s.qpos, self.arm, coordinated=self.coordinated)
         return np.array([*arm, self.gripper, torso, *self.base], dtype=np.float32)
 
 
 class SkillPolicy:
-    """Pick and Place experts over one :class:`ArmTargets` (the IK is shared between calls).
+    """The experts of every MiniHAB skill over one :class:`ArmTargets` (the IK is shared between
+    calls): Pick and Place here, Open and Close in :class:`~.experts_furniture.FurniturePolicy`.
 
     ``policy(snapshot)`` returns the action; :meth:`decide` also tells which phase chose it.
     """
 
     def __init__(self, arm: ArmTargets | None = None) -> None:
+        from .experts_furniture import FurniturePolicy  # it builds on Decision, defined here
+
         self.arm = arm or ArmTargets()
+        self.furniture = FurniturePolicy(self.arm)
 
     def __call__(self, s: Snapshot) -> np.ndarray:
         return self.decide(s).action(s)
 
     def decide(self, s: Snapshot) -> Decision:
+        if s.verb in ("open", "close"):
+            return self.furniture.decide(s)
         held = s.held or self._in_hand(s)
         if s.verb == "pick":
             return self._carry_to_rest(s) if held else self._pick(s)
@@ -151,7 +159,7 @@ class SkillPolicy:
         if abs(along) < _NEAR[0] and abs(lateral) < _NEAR[1] and yaw < _NEAR[2]:
             return True
         close = np.linalg.norm(rel) < _ZONE and yaw < _ZONE
-        engaged = np.linalg.norm(s.tcp[:2] - point[:2]) < 0.1 and s.tcp[2] < point[2] + 0.6 * PRE
+        engaged = np.linalg.norm(s.tcp[:2] - point[:2]) < 0.1 and s.tcp[2] < point[2] + 1.2 * PRE
         return bool(close and engaged)
 
     def _approach(

@@ -17,14 +17,18 @@ class Snapshot:
     """Sim state of sub-env ``i`` at the current step (world frame, metres/radians).
 
     Attributes:
-        verb, obj: the skill (``"pick"``/``"place"``, ``"apple"``/``"bowl"``).
+        verb, obj: the skill (``"pick"``/``"place"``/``"open"``/``"close"``; ``"apple"``/``"bowl"``
+            or, for Open/Close, ``"drawer"``/``"fridge"``).
         base: ``(x, y, yaw)`` of the base; ``base_z`` the height of its frame.
         qpos: Fetch's 15-D joint positions (virtual base joints first).
         tcp: gripper origin (finger-pad centre) ``(3,)``.
-        obj_pos: the skill object's origin ``(3,)``; ``obj_quat`` its orientation (wxyz).
+        obj_pos: the skill object's origin ``(3,)`` (Open/Close: the handle's grasp point);
+            ``obj_quat`` its orientation (wxyz).
         held: the env's is_grasped check.
-        goal: Place goal ``(3,)`` (``None`` for Pick).
+        goal: Place goal ``(3,)`` (``None`` otherwise).
         objects: the episode's object sizes.
+        joint: Open/Close: the drawer's or door's joint position (0 closed); ``joint_vel`` its
+            rate.
     """
 
     verb: str
@@ -38,6 +42,8 @@ class Snapshot:
     held: bool
     goal: np.ndarray | None
     objects: ObjectSet
+    joint: float = 0.0
+    joint_vel: float = 0.0
 
     @property
     def frame(self) -> Frame:
@@ -74,6 +80,7 @@ def snapshot(env, i: int) -> Snapshot:
     agent = env.agent
     qpos = _np(agent.robot.get_qpos()[i])
     verb = env.skill.verb
+    target = env.target_pose()
     return Snapshot(
         verb=verb,
         obj=env.skill.obj,
@@ -81,9 +88,11 @@ def snapshot(env, i: int) -> Snapshot:
         base_z=float(_np(agent.base_link.pose.p[i])[2]),
         qpos=qpos,
         tcp=_np(agent.tcp.pose.p[i]),
-        obj_pos=_np(env.target.pose.p[i]),
-        obj_quat=_np(env.target.pose.q[i]),
+        obj_pos=_np(target.p[i]),
+        obj_quat=_np(target.q[i]),
         held=bool(env.is_grasped()[i]),
         goal=_np(env.goal_pos[i]) if verb == "place" else None,
         objects=env.object_sets[i],
+        joint=float(env.furniture.qpos()[i]) if env.articulated else 0.0,
+        joint_vel=float(env.furniture.qvel()[i]) if env.articulated else 0.0,
     )

@@ -6,7 +6,7 @@ experts share one description of the room. World frame: z up, metres, yaw about 
 Layout (top view, +y north)::
 
     y=2.8  ---------------------- north wall ----------------------
-           [fridge slot]  [        counter (top 0.90 m)        ]
+           [  fridge  ]   [   counter (top 0.90 m, a drawer)   ]
     y=2.1                   front edge, reached from the south
                                free floor (the robot drives here)
     y=-0.2               [ dining table (top 0.75 m) ]   reached from north and south
@@ -14,8 +14,8 @@ Layout (top view, +y north)::
                                free floor
     y=-3.0 ---------------------- south wall ----------------------
 
-The fridge slot west of the counter is kept free for MiniHAB part 2 (articulated skills), which
-also turns the counter body into a cabinet with a drawer; the counter's access side stays the same.
+The fridge stands in the slot west of the counter, its door facing south; the counter body holds
+a drawer (both articulated, see :mod:`.furniture`). The counter's access side is its front.
 """
 
 from __future__ import annotations
@@ -127,12 +127,12 @@ COUNTER = Fixture("counter", center=(0.3, 2.45), size=(2.4, 0.7), height=0.90, a
 TABLE = Fixture(
     "dining_table", center=(0.2, -0.6), size=(1.4, 0.8), height=0.75, access=("+y", "-y")
 )
-#: Footprint kept free for part 2's fridge (west of the counter, door facing south).
+#: The fridge's footprint (west of the counter, door facing south; see :mod:`.furniture`).
 FRIDGE_SLOT = Fixture(
     "fridge_slot", center=(-1.65, 2.4), size=(0.8, 0.8), height=1.7, access=("-y",)
 )
 FIXTURES: tuple[Fixture, ...] = (COUNTER, TABLE)
-#: What the base must keep clear of (fixtures and the reserved fridge footprint).
+#: What the base must keep clear of (fixtures and the fridge).
 OBSTACLES: tuple[Fixture, ...] = (COUNTER, TABLE, FRIDGE_SLOT)
 
 
@@ -183,11 +183,18 @@ def in_room(xy: np.ndarray, margin: float) -> bool:
     return bool(x0 + margin <= xy[0] <= x1 - margin and y0 + margin <= xy[1] <= y1 - margin)
 
 
-def path_is_clear(a: np.ndarray, b: np.ndarray, clearance: float, step: float = 0.05) -> bool:
-    """Whether the straight segment ``a -> b`` stays ``clearance`` away from every obstacle and wall."""
+def path_is_clear(
+    a: np.ndarray,
+    b: np.ndarray,
+    clearance: float,
+    step: float = 0.05,
+    extra: tuple[Fixture, ...] = (),
+) -> bool:
+    """Whether the straight segment ``a -> b`` stays ``clearance`` away from every obstacle and wall
+    (:data:`OBSTACLES` plus ``extra``, e.g. an open drawer)."""
     n = max(2, int(np.ceil(np.linalg.norm(np.asarray(b) - np.asarray(a)) / step)) + 1)
     for s in np.linspace(0.0, 1.0, n):
         p = (1 - s) * np.asarray(a) + s * np.asarray(b)
-        if not in_room(p, clearance) or any(f.contains(p, clearance) for f in OBSTACLES):
+        if not in_room(p, clearance) or any(f.contains(p, clearance) for f in OBSTACLES + extra):
             return False
     return True

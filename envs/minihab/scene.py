@@ -1,6 +1,7 @@
 """Builds the MiniHAB kitchen in a ManiSkill scene from primitives only (no downloaded assets).
 
-:func:`build_kitchen` makes the static room (procedural floor, walls, counter, dining table);
+:func:`build_kitchen` makes the room: procedural floor, walls and dining table (static), and the
+counter with its drawer and the fridge with its door (articulations, :mod:`.scene_furniture`);
 :func:`build_objects` the movable objects of :mod:`.objects`, one actor per sub-scene (so each
 parallel GPU env may have its own sizes and colours) merged into one batched :class:`Actor` per
 object name, as ManiSkill's own tasks do with per-env assets.
@@ -15,10 +16,11 @@ import numpy as np
 import sapien
 from mani_skill.agents.robots.fetch import FETCH_WHEELS_COLLISION_BIT
 from mani_skill.utils.building.ground import build_ground
-from mani_skill.utils.structs import Actor
+from mani_skill.utils.structs import Actor, Articulation
 
-from .layout import COUNTER, ROOM, TABLE, Fixture
+from .layout import ROOM, TABLE, Fixture
 from .objects import BowlSpec, BoxSpec, CylinderSpec, ObjectSet, ObjectSpec, SphereSpec
+from .scene_furniture import build_counter, build_fridge
 
 __all__ = ["Kitchen", "build_goal_marker", "build_kitchen", "build_objects"]
 
@@ -32,10 +34,12 @@ _APPLE_ANGULAR_DAMPING = 3.0
 
 @dataclass
 class Kitchen:
-    """Static actors of the room (handles for tasks that need them)."""
+    """The room's actors: static ones per name, and the articulated ``counter`` and ``fridge``."""
 
     ground: Actor
     fixtures: dict[str, list[Actor]]
+    counter: Articulation
+    fridge: Articulation
 
 
 def _material(rgba: Sequence[float], roughness: float = 0.6) -> sapien.render.RenderMaterial:
@@ -58,14 +62,6 @@ def _static_boxes(
         builder.add_box_visual(pose=pose, half_size=list(half), material=mat)
     builder.initial_pose = sapien.Pose()
     return builder.build_static(name=name)
-
-
-def _counter_boxes(f: Fixture) -> list[tuple[list[float], list[float]]]:
-    """Cabinet body (set back 3 cm under the top) and the top slab."""
-    (cx, cy), (sx, sy), h = f.center, f.size, f.height
-    body = ([cx, cy + 0.015, (h - _SLAB) / 2], [sx / 2, sy / 2 - 0.015, (h - _SLAB) / 2])
-    top = ([cx, cy, h - _SLAB / 2], [sx / 2, sy / 2, _SLAB / 2])
-    return [body, top]
 
 
 def _table_boxes(f: Fixture) -> list[tuple[list[float], list[float]]]:
@@ -93,7 +89,7 @@ def _wall_boxes() -> list[tuple[list[float], list[float]]]:
 
 
 def build_kitchen(scene, rng: np.random.Generator) -> Kitchen:
-    """Floor, walls, counter and dining table, with mild colour jitter drawn from ``rng``."""
+    """Floor, walls, dining table, counter and fridge, with mild colour jitter drawn from ``rng``."""
     ground = build_ground(scene, floor_width=16, texture_square_len=1)
     # The base is driven by virtual joints; wheels touching the ground would hold it back.
     ground.set_collision_group_bit(group=2, bit_idx=FETCH_WHEELS_COLLISION_BIT, bit=1)
@@ -101,14 +97,12 @@ def build_kitchen(scene, rng: np.random.Generator) -> Kitchen:
     def tint(base: Sequence[float]) -> list[float]:
         return [*np.clip(np.asarray(base) + rng.uniform(-0.05, 0.05, 3), 0, 1).tolist(), 1.0]
 
-    fixtures = {
-        "walls": [_static_boxes(scene, "walls", _wall_boxes(), tint((0.82, 0.8, 0.74)))],
-        COUNTER.name: [
-            _static_boxes(scene, COUNTER.name, _counter_boxes(COUNTER), tint((0.55, 0.4, 0.28)))
-        ],
-        TABLE.name: [_static_boxes(scene, TABLE.name, _table_boxes(TABLE), tint((0.6, 0.45, 0.3)))],
-    }
-    return Kitchen(ground=ground, fixtures=fixtures)
+    walls = _static_boxes(scene, "walls", _wall_boxes(), tint((0.82, 0.8, 0.74)))
+    counter = build_counter(scene, tint((0.55, 0.4, 0.28)))
+    table = _static_boxes(scene, TABLE.name, _table_boxes(TABLE), tint((0.6, 0.45, 0.3)))
+    fixtures = {"walls": [walls], TABLE.name: [table]}
+    fridge = build_fridge(scene, tint((0.9, 0.9, 0.88)))
+    return Kitchen(ground=ground, fixtures=fixtures, counter=counter, fridge=fridge)
 
 
 # -- movable objects ---------------------------------------------------------------------------

@@ -7,7 +7,16 @@ from mani_skill.utils.registration import register_env
 from .env import MiniHABEnv
 from .suites import MAX_EPISODE_STEPS, SKILLS
 
-__all__ = ["SKILL_ENVS", "PickAppleEnv", "PickBowlEnv", "PlaceAppleEnv", "PlaceBowlEnv"]
+__all__ = [
+    "SKILL_ENVS",
+    "CloseDrawerEnv",
+    "OpenDrawerEnv",
+    "OpenFridgeEnv",
+    "PickAppleEnv",
+    "PickBowlEnv",
+    "PlaceAppleEnv",
+    "PlaceBowlEnv",
+]
 
 
 @register_env("MiniHAB-PickApple-v0", max_episode_steps=MAX_EPISODE_STEPS)
@@ -38,7 +47,37 @@ class PlaceBowlEnv(MiniHABEnv):
     skill = SKILLS["MiniHAB-PlaceBowl-v0"]
 
 
+@register_env("MiniHAB-OpenFridge-v0", max_episode_steps=MAX_EPISODE_STEPS)
+class OpenFridgeEnv(MiniHABEnv):
+    """Drive to the fridge, grasp the door handle, swing the door open (beyond 75%); arm to rest."""
+
+    skill = SKILLS["MiniHAB-OpenFridge-v0"]
+
+
+@register_env("MiniHAB-OpenDrawer-v0", max_episode_steps=MAX_EPISODE_STEPS)
+class OpenDrawerEnv(MiniHABEnv):
+    """Drive to the counter, grasp the drawer handle, pull it open (beyond 90%); arm to rest."""
+
+    skill = SKILLS["MiniHAB-OpenDrawer-v0"]
+
+
+@register_env("MiniHAB-CloseDrawer-v0", max_episode_steps=MAX_EPISODE_STEPS)
+class CloseDrawerEnv(MiniHABEnv):
+    """Start with the drawer open; push it closed (below 1%); arm back to rest."""
+
+    skill = SKILLS["MiniHAB-CloseDrawer-v0"]
+
+
 #: env id -> env class.
 SKILL_ENVS: dict[str, type[MiniHABEnv]] = {
-    cls.skill.env_id: cls for cls in (PickAppleEnv, PickBowlEnv, PlaceAppleEnv, PlaceBowlEnv)
+    cls.skill.env_id: cls
+    for cls in (
+        PickAppleEnv,
+        PickBowlEnv,
+        PlaceAppleEnv,
+        PlaceBowlEnv,
+        OpenFridgeEnv,
+        OpenDrawerEnv,
+        CloseDrawerEnv,
+    )
 }

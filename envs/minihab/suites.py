@@ -1,7 +1,7 @@
 """MiniHAB skills and suites as plain data (importing this builds nothing).
 
-``SUITES["MiniHAB-SetTable"]`` lists the env ids of the suite in the paper's order; MiniHAB part 2
-adds Open Fridge, Open Drawer and Close Drawer to it.
+``SUITES["MiniHAB-SetTable"]`` lists the env ids of the suite in the paper's order: Pick Apple,
+Pick Bowl, Place Apple, Place Bowl, Open Fridge, Open Drawer, Close Drawer.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ MAX_EPISODE_STEPS = 200
 
 @dataclass(frozen=True)
 class SkillSpec:
-    """One skill: its env id, verb (``pick``/``place``), object and language instruction."""
+    """One skill: its env id, verb (``pick``/``place``/``open``/``close``), object (``apple``/
+    ``bowl``, or for Open/Close the articulated ``fridge``/``drawer``) and language instruction."""
 
     env_id: str
     verb: str
@@ -36,6 +37,9 @@ SKILLS: dict[str, SkillSpec] = {
             "place the apple in the bowl on the dining table",
         ),
         SkillSpec("MiniHAB-PlaceBowl-v0", "place", "bowl", "place the bowl on the dining table"),
+        SkillSpec("MiniHAB-OpenFridge-v0", "open", "fridge", "open the fridge"),
+        SkillSpec("MiniHAB-OpenDrawer-v0", "open", "drawer", "open the drawer of the counter"),
+        SkillSpec("MiniHAB-CloseDrawer-v0", "close", "drawer", "close the drawer of the counter"),
     )
 }
 
@@ -45,6 +49,9 @@ SUITES: dict[str, tuple[str, ...]] = {
         "MiniHAB-PickBowl-v0",
         "MiniHAB-PlaceApple-v0",
         "MiniHAB-PlaceBowl-v0",
+        "MiniHAB-OpenFridge-v0",
+        "MiniHAB-OpenDrawer-v0",
+        "MiniHAB-CloseDrawer-v0",
     ),
 }
 

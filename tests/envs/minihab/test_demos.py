@@ -147,3 +147,21 @@ def test_make_demos_script_writes_the_mshab_layout_and_episodes_replay(tmp_path)
         np.testing.assert_allclose(torch.stack(states).numpy(), ep.state, atol=1e-5)
     finally:
         env.close()
+
+
+@pytest.mark.sim
+@pytest.mark.render
+@pytest.mark.slow
+def test_articulated_skills_write_demos_that_read_back(tmp_path) -> None:
+    skills = ("MiniHAB-OpenFridge-v0", "MiniHAB-OpenDrawer-v0", "MiniHAB-CloseDrawer-v0")
+    job = DemoJob(
+        skills=skills, episodes_per_skill=1, seed=7, out=tmp_path, image_size=64, progress=False
+    )
+    summary = generate_demos(job)
+    for skill in skills:
+        assert summary[skill]["successful"] == 1
+        with MSHABReader(tmp_path / f"{skill}.h5", cameras=("fetch_head", "fetch_hand")) as r:
+            (episode,) = list(r)
+        assert episode.success[-1] and not episode.fail.any()
+        assert episode.images["fetch_head"].shape[1:] == (64, 64, 3)
+        assert ("open" if "Open" in skill else "close") in episode.instruction

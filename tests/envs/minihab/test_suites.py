@@ -11,12 +11,15 @@ from mopa_rl.envs import list_env_ids
 from mopa_rl.envs.minihab import SKILLS, SUITES, suite_skills
 
 
-def test_settable_lists_the_four_skills_with_instructions() -> None:
+def test_settable_lists_the_seven_skills_with_instructions() -> None:
     assert SUITES["MiniHAB-SetTable"] == (
         "MiniHAB-PickApple-v0",
         "MiniHAB-PickBowl-v0",
         "MiniHAB-PlaceApple-v0",
         "MiniHAB-PlaceBowl-v0",
+        "MiniHAB-OpenFridge-v0",
+        "MiniHAB-OpenDrawer-v0",
+        "MiniHAB-CloseDrawer-v0",
     )
     for env_id in suite_skills("MiniHAB-SetTable"):
         skill = SKILLS[env_id]
