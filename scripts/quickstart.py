@@ -33,12 +33,12 @@ ROOT = Path(__file__).resolve().parents[1]
 @dataclass
 class QuickstartConfig:
     suite: str = "MiniHAB-SetTable"
-    demos_per_skill: int = 12
-    """Successful expert episodes per skill."""
+    demos_per_skill: int = 8
+    """Successful expert episodes per skill (7 skills: about 6 minutes on 2 cores)."""
     train_steps: int = 1500
     """Optimizer steps of the tiny model (batch 32)."""
     eval_runs: int = 1
-    eval_episodes: int = 5
+    eval_episodes: int = 4
     """Held-out episodes per skill and run."""
     videos: int = 1
     """Filmed evaluation episodes per skill."""
