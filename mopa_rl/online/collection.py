@@ -1,0 +1,151 @@
+"""Rollout collection with TorchRL collectors over MiniHAB skills.
+
+Every worker process runs one CPU simulation of one skill (``workers_per_skill`` of each), wrapped
+with ``InitTracker`` (the chunk executor replans at resets) and ``ExpertLabel`` (the expert's action
+for every visited state, computed next to the simulator). The collectors yield *complete*
+trajectories (``trajs_per_batch``, ``traj_format="cat"``); :func:`split_trajectories` cuts them
+into episodes. Episode seeds are drawn from the online split (:mod:`mopa_rl.splits`), so online
+rollouts never replay a demonstration or evaluation episode.
+
+On a GPU machine the same code runs with one batched env per skill (``num_envs`` sub-envs).
+Learner weights reach the workers with TorchRL's weight-update mechanism
+(``collector.update_policy_weights_(policy)``), never through files.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+
+from mopa_rl.splits import ONLINE_SEEDS
+
+__all__ = ["EnvFactory", "Trajectory", "make_collector", "split_trajectories"]
+
+
+@dataclass(frozen=True)
+class EnvFactory:
+    """Picklable env constructor for collector workers (spawned processes re-import it)."""
+
+    skill: str
+    seed: int
+    obs_mode: str = "rgb"
+    max_steps: int = 200
+    label: bool = True
+    num_envs: int = 1
+
+    def __call__(self) -> Any:
+        from torchrl.envs import Compose, InitTracker, TransformedEnv
+
+        from mopa_rl.envs import make_env
+
+        env = make_env(
+            self.skill,
+            num_envs=self.num_envs,
+            obs_mode=self.obs_mode,
+            max_episode_steps=self.max_steps,
+            seed=self.seed,
+            seed_range=(ONLINE_SEEDS.start, ONLINE_SEEDS.stop),
+        )
+        transforms = [InitTracker()]
+        if self.label:
+            from mopa_rl.envs.minihab.expert_label import ExpertLabel
+
+            transforms.append(ExpertLabel())
+        return TransformedEnv(env, Compose(*transforms))
+
+
+def make_collector(
+    skills: Sequence[str],
+    policy: Any,
+    *,
+    episodes: int,
+    workers_per_skill: int = 1,
+    seed: int = 0,
+    kind: str = "sync",
+    obs_mode: str = "rgb",
+    max_steps: int = 200,
+    label: bool = True,
+    frames_per_batch: int = 50,
+) -> Any:
+    """A collector yielding batches of ``episodes`` complete trajectories, forever.
+
+    Args:
+        skills: env ids; each gets ``workers_per_skill`` worker processes (``kind="single"``: one
+            env in this process, only for one skill).
+        policy: the acting module (e.g. :class:`~mopa_rl.online.mixture.MixturePolicy`).
+        seed: offsets the workers' episode-seed generators (worker ``i`` uses ``seed + i``).
+        kind: ``"sync"`` (MultiSyncCollector), ``"async"`` (MultiAsyncCollector) or ``"single"``.
+        frames_per_batch: polling granularity of the workers (frames between hand-offs).
+    """
+    import torch.multiprocessing as mp
+    from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
+    from torchrl.weight_update import SharedMemWeightSyncScheme
+
+    if kind != "single":
+        # Spawned workers receive the policy's storages; the default file-descriptor strategy
+        # fails on machines whose fd passing is restricted ("unable to resize file ... (22)").
+        mp.set_sharing_strategy("file_system")
+    factories = [
+        EnvFactory(skill, seed + i * len(skills) + j, obs_mode, max_steps, label)
+        for i in range(workers_per_skill)
+        for j, skill in enumerate(skills)
+    ]
+    common = dict(
+        policy=policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=-1,
+        trajs_per_batch=episodes,
+        traj_format="cat",
+    )
+    if kind == "single":
+        if len(factories) != 1:
+            raise ValueError(
+                f"kind='single' runs one env, got {len(factories)} (skills x workers_per_skill)"
+            )
+        return Collector(factories[0], **common)
+    # atomic: workers act with a private copy that changes only on update_policy_weights_().
+    schemes = {"policy": SharedMemWeightSyncScheme(atomic=True)}
+    if kind == "sync":
+        return MultiSyncCollector(factories, weight_sync_schemes=schemes, **common)
+    if kind == "async":
+        return MultiAsyncCollector(factories, weight_sync_schemes=schemes, **common)
+    raise ValueError(f"collector kind must be single|sync|async, got {kind!r}")
+
+
+@dataclass
+class Trajectory:
+    """One complete episode: ``data`` has batch ``(T,)`` (root = the visited states)."""
+
+    data: TensorDictBase
+    instruction: str
+    seed: int
+    success: bool
+
+    @property
+    def length(self) -> int:
+        return int(self.data.shape[0])
+
+
+def split_trajectories(batch: TensorDictBase) -> list[Trajectory]:
+    """Episodes of a ``traj_format="cat"`` batch, in order of appearance."""
+    flat = batch.reshape(-1)
+    ids = flat.get(("collector", "traj_ids")).reshape(-1)
+    out: list[Trajectory] = []
+    boundaries = torch.nonzero(ids[1:] != ids[:-1]).flatten().add(1).tolist()
+    for start, stop in zip([0, *boundaries], [*boundaries, len(ids)], strict=True):
+        data = flat[start:stop]
+        instruction = data[0].get("language_instruction")
+        instruction = getattr(instruction, "data", instruction)  # NonTensorData -> str
+        out.append(
+            Trajectory(
+                data=data,
+                instruction=str(instruction),
+                seed=int(data.get("episode_seed")[0]),
+                success=bool(data.get(("next", "success")).any()),
+            )
+        )
+    return out

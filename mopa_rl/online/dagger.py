@@ -1,0 +1,406 @@
+"""DAgger (and success-filtered self-imitation) on MiniHAB, on the imitation run's own pieces.
+
+Each iteration ``k = 1..K``:
+
+1. roll out the mixture policy (expert with probability ``beta_k``, the learner otherwise; the
+   learner executes 2 of 4 actions, then replans) in TorchRL collector workers, whose weights were
+   pushed from the learner with ``collector.update_policy_weights_``;
+2. stage what was collected to ``OUT/iter_k/rollouts`` (atomically), then append it to the
+   memory-mapped replay buffer: every visited state with the expert's label (``labels="expert"``),
+   or the successful episodes with their own actions (``labels="self"``);
+3. train ``train_steps`` more steps on demos + appended episodes (:func:`mopa_rl.train.loop.fit`),
+   checkpoint (``OUT/train/checkpoints``);
+4. evaluate with the paper's protocol on the same held-out seeds every iteration
+   (``OUT/iter_k/results.json``); ``OUT/iter_0`` is the imitation starting point.
+
+``OUT/state.json`` records the finished iterations; a killed run resumes after the last of them and
+loses at most the iteration in progress (its appended rows are rolled back by rebuilding the append
+folder from the staged rollouts of the finished iterations).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from omegaconf import MISSING, OmegaConf
+from tensordict import TensorDict
+
+__all__ = ["DaggerConfig", "beta_at", "run_dagger"]
+
+
+@dataclass
+class DaggerConfig:
+    checkpoint: str = MISSING
+    """Imitation run folder (its newest checkpoint) or a checkpoint folder."""
+    out: str = MISSING
+    suite: str = "MiniHAB-SetTable"
+    """Suite or single env id."""
+    iterations: int = 3
+    episodes_per_skill: int = 4
+    """Rollouts per skill and iteration."""
+    beta0: float = 1.0
+    """Expert probability of iteration 1 (Ross et al.: beta_1 = 1) ..."""
+    beta_decay: float = 0.5
+    """... multiplied by this each further iteration: beta_k = beta0 * decay^(k-1)."""
+    labels: str = "expert"
+    """expert (DAgger: every visited state, expert's action) | self (successful episodes, own
+    actions)."""
+    train_steps: int = 300
+    """Optimizer steps per iteration."""
+    lr: float | None = None
+    """Peak learning rate of the fine-tuning (null: the imitation run's)."""
+    warmup_steps: int = 20
+    workers_per_skill: int = 1
+    collector: str = "sync"
+    """sync (MultiSyncCollector) | async (MultiAsyncCollector) | single (this process)."""
+    eval_runs: int = 1
+    eval_episodes: int = 5
+    eval_workers: int = 1
+    max_steps: int = 200
+    seed: int = 0
+    data_dir: str | None = None
+    """Demo folder (null: the imitation run's ``data.dir``)."""
+    device: str = "cpu"
+    progress: bool = True
+    skills: list[str] = field(default_factory=list)
+    """Filled in from ``suite``."""
+
+
+def beta_at(cfg: DaggerConfig, k: int) -> float:
+    """The expert probability of iteration ``k`` (1-based)."""
+    return float(min(1.0, max(0.0, cfg.beta0 * cfg.beta_decay ** (k - 1))))
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+def _checkpoint_dir(path: str) -> Path:
+    from mopa_rl.train.checkpoint import latest_checkpoint
+
+    p = Path(path)
+    if (p / "model.safetensors").is_file() and (p / "meta.json").is_file():
+        return p
+    last = latest_checkpoint(p) if p.is_dir() else None
+    if last is None:
+        raise FileNotFoundError(
+            f"checkpoint={path}: neither a checkpoint folder (model.safetensors + meta.json) nor a "
+            "training run with checkpoints/last"
+        )
+    return last
+
+
+def _train_config(cfg: DaggerConfig, ckpt: Path, out: Path) -> Any:
+    """The imitation run's config, retargeted at the DAgger run (append folder, step budget)."""
+    from mopa_rl.train.config import TrainConfig
+
+    meta = json.loads((ckpt / "meta.json").read_text())
+    if "config" not in meta:
+        raise KeyError(f"{ckpt / 'meta.json'}: no 'config' entry (not a scripts/train.py run?)")
+    base = OmegaConf.merge(OmegaConf.structured(TrainConfig), meta["config"])
+    tc: TrainConfig = OmegaConf.to_object(base)
+    tc.out, tc.resume, tc.suite = str(out / "train"), True, cfg.suite
+    if cfg.data_dir is not None:
+        tc.data.dir, tc.data.paths = cfg.data_dir, []
+    tc.data.append_dir = str(out / "appended")
+    tc.train.steps = cfg.iterations * cfg.train_steps
+    tc.train.checkpoint_every = cfg.train_steps
+    tc.train.device, tc.train.progress = cfg.device, cfg.progress
+    tc.train.keep_last = max(tc.train.keep_last, 1)
+    tc.eval.every = 0
+    if cfg.lr is not None:
+        tc.optim.lr = cfg.lr
+    tc.optim.warmup_steps = min(cfg.warmup_steps, max(tc.train.steps - 1, 0))
+    return tc
+
+
+class DaggerRun:
+    """Holds the training run, the collector and the bookkeeping of one DAgger run."""
+
+    def __init__(self, cfg: DaggerConfig) -> None:
+        from mopa_rl.eval.protocol import suite_skills  # a suite or one env id
+
+        if cfg.labels not in ("expert", "self"):
+            raise ValueError(f"labels must be 'expert' or 'self', got {cfg.labels!r}")
+        if cfg.iterations < 1 or cfg.episodes_per_skill < 1 or cfg.train_steps < 1:
+            raise ValueError(
+                "iterations, episodes_per_skill and train_steps must be >= 1, got "
+                f"{cfg.iterations}, {cfg.episodes_per_skill}, {cfg.train_steps}"
+            )
+        self.cfg = cfg
+        self.skills = list(suite_skills(cfg.suite))
+        self.out = Path(cfg.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.state_path = self.out / "state.json"
+        self.state = self._load_state()
+
+    # -- bookkeeping ------------------------------------------------------------------------
+    def _load_state(self) -> dict[str, Any]:
+        if self.state_path.is_file():
+            state = json.loads(self.state_path.read_text())
+            # The starting point is fixed when a run begins: the same checkpoint= argument
+            # continues it even if that imitation run has written newer checkpoints since.
+            same = state.get("checkpoint_arg") == self.cfg.checkpoint
+            if not same and state["checkpoint"] != str(_checkpoint_dir(self.cfg.checkpoint)):
+                raise ValueError(
+                    f"{self.out} continues a DAgger run from {state['checkpoint']}, not "
+                    f"checkpoint={self.cfg.checkpoint}; choose another out="
+                )
+            return state
+        return {
+            "checkpoint": str(_checkpoint_dir(self.cfg.checkpoint)),
+            "checkpoint_arg": self.cfg.checkpoint,
+            "finished": 0,
+            "appended_episodes": 0,
+            "iterations": [],
+        }
+
+    def _save_state(self) -> None:
+        _write_json(self.state_path, self.state)
+        rows = [{"iteration": it["iteration"], **it["eval"]} for it in self.state["iterations"]]
+        _write_json(
+            self.out / "summary.json",
+            {"config": asdict(self.cfg), "labels": self.cfg.labels, "iterations": rows},
+        )
+
+    def _sync_append_folder(self, tc: Any) -> None:
+        """Roll the append folder back to the finished iterations: a killed iteration may have
+        appended some of its rollouts (``appended.json`` is marked dirty while appending)."""
+        append = Path(tc.data.append_dir)
+        marker = self.out / "appended.json"
+        seen = json.loads(marker.read_text()) if marker.is_file() else {"episodes": 0}
+        clean = not seen.get("dirty") and seen["episodes"] == self.state["appended_episodes"]
+        if self.state["finished"] == 0:
+            # Nothing finished: start the train folder and the appended rows afresh.
+            shutil.rmtree(Path(tc.out) / "checkpoints", ignore_errors=True)
+            clean = clean and seen["episodes"] == 0
+        if not clean:
+            shutil.rmtree(append, ignore_errors=True)
+            self._rebuild = True
+
+    # -- the loop ---------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        from mopa_rl.eval.protocol import evaluate_suite
+        from mopa_rl.eval.runner import PolicySpec
+        from mopa_rl.train.builders import make_logger
+        from mopa_rl.train.checkpoint import latest_checkpoint
+        from mopa_rl.train.distributed import init_distributed, shutdown
+        from mopa_rl.train.loop import fit, run_meta
+        from mopa_rl.train.run import TrainingRun
+
+        cfg = self.cfg
+        ckpt = Path(self.state["checkpoint"])
+        tc = _train_config(cfg, ckpt, self.out)
+        self._rebuild = False
+        self._sync_append_folder(tc)
+        ctx = init_distributed(cfg.device)
+        try:
+            train_dir = Path(tc.out)
+            train_dir.mkdir(parents=True, exist_ok=True)
+            run = TrainingRun(tc, ctx, train_dir)
+            if self._rebuild:
+                self._reappend(run)
+            if self.state["finished"]:
+                # The checkpoint of the last finished iteration (a later one may exist if the run
+                # was killed between saving it and recording the iteration).
+                run.load(Path(self.state["iterations"][-1]["checkpoint"]))
+            else:
+                self._load_weights(run, ckpt)
+            meta = {**run_meta(tc, ctx), "dagger": asdict(cfg)}
+            logger = make_logger(tc, train_dir, run.logger_state)
+            if self.state["finished"] == 0 and not self.state["iterations"]:
+                report = self._evaluate(evaluate_suite, PolicySpec, ckpt, 0)
+                self.state["iterations"].append(
+                    {"iteration": 0, "beta": None, "collected": {}, "eval": report}
+                )
+                self._save_state()
+            collector = None
+            try:
+                for k in range(self.state["finished"] + 1, cfg.iterations + 1):
+                    if collector is None:
+                        collector = self._make_collector(run)
+                    record = self._iteration(k, run, collector, fit, logger, meta)
+                    saved = run.save(meta) or latest_checkpoint(train_dir)
+                    record["eval"] = self._evaluate(evaluate_suite, PolicySpec, saved, k)
+                    record["checkpoint"] = str(saved)
+                    self.state["finished"] = k
+                    self.state["iterations"].append(record)
+                    self._save_state()
+            finally:
+                if collector is not None:
+                    collector.shutdown()
+        finally:
+            shutdown(ctx)
+        return json.loads((self.out / "summary.json").read_text())
+
+    def _load_weights(self, run: Any, ckpt: Path) -> None:
+        from safetensors.torch import load_file
+
+        run.policy.load_state_dict(load_file(ckpt / "model.safetensors"), strict=True)
+        if run.ema is not None:
+            run.ema.module.load_state_dict(run.policy.state_dict(), strict=True)
+
+    def _acting(self, run: Any) -> Any:
+        from mopa_rl.models import make_chunk_executor
+
+        from .mixture import MixturePolicy
+
+        learner = copy.deepcopy(run.ema.module if run.ema is not None else run.policy).eval()
+        return MixturePolicy(make_chunk_executor(learner), beta=1.0, seed=self.cfg.seed)
+
+    def _make_collector(self, run: Any) -> Any:
+        from .collection import make_collector
+
+        self._actor = self._acting(run)
+        return make_collector(
+            self.skills,
+            self._actor,
+            episodes=self.cfg.episodes_per_skill * len(self.skills),
+            workers_per_skill=self.cfg.workers_per_skill,
+            seed=self.cfg.seed * 7919 + 1000 * self.state["finished"],
+            kind=self.cfg.collector,
+            max_steps=self.cfg.max_steps,
+        )
+
+    def _push_weights(self, run: Any, collector: Any, beta: float) -> None:
+        """Learner weights and beta into the acting copy, then to the workers (TorchRL's weight
+        update, no files)."""
+        source = run.ema.module if run.ema is not None else run.policy
+        learner = self._actor.learner
+        target = getattr(learner, "td_module", None) or getattr(learner, "module", None) or learner
+        state = {k: v.detach().cpu() for k, v in source.state_dict().items()}
+        missing = _load_into(target, state)
+        if missing:
+            raise RuntimeError(f"could not push learner weights: {missing[:5]} ...")
+        self._actor.set_beta(beta)
+        collector.update_policy_weights_(TensorDict.from_module(self._actor))
+
+    def _iteration(
+        self, k: int, run: Any, collector: Any, fit: Any, logger: Any, meta: dict[str, Any]
+    ) -> dict[str, Any]:
+        from .collection import split_trajectories
+        from .rollouts import skill_of, stage_rollouts
+
+        cfg = self.cfg
+        beta = beta_at(cfg, k)
+        self._push_weights(run, collector, beta)
+        t0 = time.perf_counter()
+        want = cfg.episodes_per_skill * len(self.skills)
+        trajectories: list[Any] = []
+        # One iterator for the whole run: a collector's trajectory iterator does not restart.
+        if getattr(self, "_batches", None) is None:
+            self._batches = iter(collector)
+        while len(trajectories) < want:
+            try:
+                batch = next(self._batches)
+            except RuntimeError as err:
+                raise RuntimeError(
+                    f"DAgger iteration {k}: a rollout worker failed (its traceback is printed "
+                    f"above); nothing of this iteration was kept, rerun to resume: {err}"
+                ) from err
+            trajectories.extend(split_trajectories(batch))
+        seconds = time.perf_counter() - t0
+        frames = sum(t.length for t in trajectories)
+        it_dir = self.out / f"iter_{k}"
+        it_dir.mkdir(parents=True, exist_ok=True)
+        episodes = stage_rollouts(
+            it_dir / "rollouts", trajectories, self.skills, run.buffer.meta.cameras, cfg.labels
+        )
+        self._append(run, it_dir / "rollouts")
+        print(
+            f"[dagger] iteration {k}: beta={beta:.3f}, {len(trajectories)} rollouts "
+            f"({frames} frames, {frames / max(seconds, 1e-9):.1f} frames/s), "
+            f"{sum(t.success for t in trajectories)} successful, {len(episodes)} appended",
+            flush=True,
+        )
+        stats = fit(run, k * cfg.train_steps, logger, meta)
+        per_skill: dict[str, dict[str, int]] = {}
+        for t in trajectories:
+            s = per_skill.setdefault(
+                skill_of(t.instruction, self.skills), {"rollouts": 0, "successes": 0}
+            )
+            s["rollouts"] += 1
+            s["successes"] += int(t.success)
+        return {
+            "iteration": k,
+            "beta": beta,
+            "collected": {
+                "rollouts": len(trajectories),
+                "successful": int(sum(t.success for t in trajectories)),
+                "frames": frames,
+                "seconds": seconds,
+                "frames_per_s": frames / max(seconds, 1e-9),
+                "appended_episodes": len(episodes),
+                "appended_frames": sum(e.length for e in episodes),
+                "per_skill": per_skill,
+            },
+            "train": {"steps": run.step, "final_loss": stats.final_loss},
+        }
+
+    def _append(self, run: Any, staged: Path) -> None:
+        from .rollouts import load_rollouts
+
+        data, episodes = load_rollouts(staged)
+        marker = self.out / "appended.json"
+        _write_json(marker, {"episodes": self.state["appended_episodes"], "dirty": True})
+        for e in episodes:
+            run.buffer.append_episode(
+                data[e.start : e.start + e.length],
+                skill=e.skill,
+                instruction=e.instruction,
+                source=f"dagger:{staged.parent.name}",
+                seed=e.seed,
+            )
+        self.state["appended_episodes"] += len(episodes)
+        _write_json(marker, {"episodes": self.state["appended_episodes"], "dirty": False})
+
+    def _reappend(self, run: Any) -> None:
+        """Re-append the staged rollouts of the finished iterations (after a rollback)."""
+        self.state["appended_episodes"] = 0
+        for k in range(1, self.state["finished"] + 1):
+            self._append(run, self.out / f"iter_{k}" / "rollouts")
+
+    def _evaluate(self, evaluate_suite: Any, policy_spec: Any, ckpt: Path, k: int) -> dict:
+        cfg = self.cfg
+        report, _ = evaluate_suite(
+            policy_spec("checkpoint", str(ckpt)),
+            self.skills,
+            runs=cfg.eval_runs,
+            episodes=cfg.eval_episodes,
+            workers=cfg.eval_workers,
+            max_steps=cfg.max_steps,
+            out_dir=self.out / f"iter_{k}",
+            name=f"iter_{k}",
+        )
+        print(f"[dagger] iteration {k} evaluation: suite mean {report.mean:.1f}%", flush=True)
+        return report.to_dict()
+
+
+def _load_into(module: Any, state: dict[str, Any]) -> list[str]:
+    """Load ``state`` into ``module`` (or the MoPA policy inside a wrapper); returns missing keys."""
+    import torch
+
+    for candidate in [module, *module.modules()]:
+        if not isinstance(candidate, torch.nn.Module):
+            continue
+        own = candidate.state_dict()
+        if set(own) == set(state):
+            candidate.load_state_dict(state, strict=True)
+            return []
+    return sorted(set(state))
+
+
+def run_dagger(cfg: DaggerConfig | Any) -> dict[str, Any]:
+    """Run (or resume) DAgger as configured; returns ``OUT/summary.json``'s content."""
+    if not isinstance(cfg, DaggerConfig):
+        cfg = OmegaConf.to_object(cfg)
+    return DaggerRun(cfg).run()

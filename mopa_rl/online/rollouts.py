@@ -1,0 +1,115 @@
+"""One iteration's rollouts on disk: staged atomically, then appended to the replay buffer.
+
+A DAgger iteration first writes everything it collected to ``ITER/rollouts/`` (a memory-mapped
+TensorDict of all steps plus ``episodes.json``), renamed into place only when complete. The
+buffer's append folder is derived data: if a killed run left it ahead of the last finished
+iteration, it is rebuilt from the staged rollouts of the finished iterations.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from mopa_rl.keys import ACTION_KEY, STATE_KEY, image_key
+
+from .collection import Trajectory
+from .mixture import BY_EXPERT_KEY, EXPERT_ACTION_KEY
+
+__all__ = ["StagedEpisode", "load_rollouts", "stage_rollouts", "to_buffer_episode"]
+
+_FLAGS = ("terminated", "truncated", "success", "fail")
+
+
+@dataclass(frozen=True)
+class StagedEpisode:
+    """Bookkeeping of one staged episode (rows ``start:start + length`` of the staged data)."""
+
+    skill: str
+    instruction: str
+    seed: int
+    success: bool
+    length: int
+    start: int
+    expert_share: float
+    """Fraction of its steps that executed the expert's action."""
+
+
+def to_buffer_episode(traj: Trajectory, cameras: Sequence[str], labels: str) -> TensorDictBase:
+    """The rows the buffer stores for ``traj`` (batch ``(T,)``).
+
+    ``labels="expert"``: each visited state with the expert's action for it (DAgger);
+    ``"self"``: with the action the rollout executed (self-imitation of successful episodes).
+    Flags are the step's outcomes (``("next", flag)``), as in the MS-HAB format.
+    """
+    if labels not in ("expert", "self"):
+        raise ValueError(f"labels must be 'expert' or 'self', got {labels!r}")
+    d = traj.data
+    action = d.get(EXPERT_ACTION_KEY if labels == "expert" else ACTION_KEY)
+    out = TensorDict(
+        {STATE_KEY: d.get(STATE_KEY), ACTION_KEY: action.float()}, batch_size=[traj.length]
+    )
+    for cam in cameras:
+        out.set(image_key(cam), d.get(image_key(cam)))
+    for flag in _FLAGS:
+        out.set(flag, d.get(("next", flag)).reshape(traj.length).bool())
+    return out
+
+
+def stage_rollouts(
+    path: Path,
+    trajectories: Sequence[Trajectory],
+    skills: Sequence[str],
+    cameras: Sequence[str],
+    labels: str,
+) -> list[StagedEpisode]:
+    """Write the episodes to keep (all with ``labels="expert"``; the successful ones with
+    ``"self"``) to ``path`` atomically; returns their records."""
+    keep = [t for t in trajectories if labels == "expert" or t.success]
+    episodes, rows, start = [], [], 0
+    for t in keep:
+        rows.append(to_buffer_episode(t, cameras, labels))
+        by_expert = t.data.get(BY_EXPERT_KEY, None)
+        share = float(by_expert.float().mean()) if by_expert is not None else 0.0
+        skill = skill_of(t.instruction, skills)
+        episodes.append(
+            StagedEpisode(skill, t.instruction, t.seed, t.success, t.length, start, share)
+        )
+        start += t.length
+    tmp = path.with_name(path.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    if rows:
+        torch.cat(rows).memmap_(tmp / "data")
+    (tmp / "episodes.json").write_text(json.dumps([asdict(e) for e in episodes], indent=1))
+    shutil.rmtree(path, ignore_errors=True)
+    tmp.rename(path)
+    return episodes
+
+
+def load_rollouts(path: Path) -> tuple[TensorDictBase | None, list[StagedEpisode]]:
+    """The staged data (memory-mapped, ``None`` when nothing was kept) and its episode records."""
+    meta = path / "episodes.json"
+    if not meta.is_file():
+        raise FileNotFoundError(f"{path}: no staged rollouts (episodes.json missing)")
+    episodes = [StagedEpisode(**e) for e in json.loads(meta.read_text())]
+    data = TensorDict.load_memmap(path / "data") if episodes else None
+    return data, episodes
+
+
+def skill_of(instruction: str, skills: Sequence[str]) -> str:
+    """The env id of ``skills`` whose instruction is ``instruction``."""
+    from mopa_rl.envs.minihab import SKILLS
+
+    matches = [s for s in skills if s in SKILLS and SKILLS[s].instruction == instruction]
+    if len(matches) != 1:
+        raise ValueError(
+            f"instruction {instruction!r} matches {len(matches)} of the skills {list(skills)}"
+        )
+    return matches[0]

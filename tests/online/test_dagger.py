@@ -1,0 +1,213 @@
+"""DAgger end to end on MiniHAB (demos -> tiny imitation checkpoint -> DAgger iterations), resume
+and roll-back of a killed iteration, and the rollout staging rules (no simulator for those)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from mopa_rl.envs.minihab.demo_generation import DemoJob, generate_demos
+from mopa_rl.keys import ACTION_KEY, STATE_KEY, image_key
+from mopa_rl.online.collection import Trajectory
+from mopa_rl.online.dagger import DaggerConfig, beta_at, run_dagger
+from mopa_rl.online.mixture import BY_EXPERT_KEY, EXPERT_ACTION_KEY
+from mopa_rl.online.rollouts import load_rollouts, stage_rollouts, to_buffer_episode
+
+ROOT = Path(__file__).resolve().parents[2]
+SKILL = "MiniHAB-PickApple-v0"
+CAMS = ("fetch_head", "fetch_hand")
+
+
+def _trajectory(t: int, success: bool) -> Trajectory:
+    g = torch.Generator().manual_seed(t)
+    data = TensorDict(
+        {
+            STATE_KEY: torch.randn(t, 42, generator=g),
+            ACTION_KEY: torch.rand(t, 11, generator=g),
+            EXPERT_ACTION_KEY: -torch.rand(t, 11, generator=g),
+            BY_EXPERT_KEY: torch.zeros(t, 1, dtype=torch.bool),
+            "next": {
+                f: torch.zeros(t, 1, dtype=torch.bool)
+                for f in ("terminated", "truncated", "success", "fail")
+            },
+        },
+        batch_size=[t],
+    )
+    for cam in CAMS:
+        data.set(image_key(cam), torch.randint(0, 255, (t, 3, 8, 8), dtype=torch.uint8))
+    data["next", "success"][-1] = success
+    return Trajectory(data, "pick up the apple from the counter", 1_200_000_000 + t, success)
+
+
+def test_staging_keeps_expert_labels_or_successful_own_actions(tmp_path: Path) -> None:
+    trajs = [_trajectory(5, False), _trajectory(7, True)]
+    rows = to_buffer_episode(trajs[0], CAMS, "expert")
+    assert torch.equal(rows[ACTION_KEY], trajs[0].data[EXPERT_ACTION_KEY])
+    assert rows["success"].shape == (5,) and rows["success"].dtype == torch.bool
+    assert torch.equal(
+        to_buffer_episode(trajs[1], CAMS, "self")[ACTION_KEY], trajs[1].data["action"]
+    )
+    with pytest.raises(ValueError, match="labels must be"):
+        to_buffer_episode(trajs[0], CAMS, "reward")
+
+    expert = stage_rollouts(tmp_path / "e", trajs, [SKILL], CAMS, "expert")
+    assert [(e.length, e.start, e.success) for e in expert] == [(5, 0, False), (7, 5, True)]
+    data, again = load_rollouts(tmp_path / "e")
+    assert again == expert and data.shape == (12,)
+    assert torch.equal(data[5:12][ACTION_KEY], trajs[1].data[EXPERT_ACTION_KEY])
+    own = stage_rollouts(tmp_path / "s", trajs, [SKILL], CAMS, "self")
+    assert [e.length for e in own] == [7]  # only the successful episode
+    assert not (tmp_path / "s.tmp").exists()
+    with pytest.raises(ValueError, match="matches 0 of the skills"):
+        stage_rollouts(tmp_path / "x", trajs, ["MiniHAB-OpenDrawer-v0"], CAMS, "expert")
+
+
+def test_beta_schedule_decays_from_beta0() -> None:
+    cfg = DaggerConfig(checkpoint="c", out="o", beta0=1.0, beta_decay=0.5)
+    assert [beta_at(cfg, k) for k in (1, 2, 3)] == [1.0, 0.5, 0.25]
+
+
+@pytest.fixture(scope="module")
+def imitation_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """One real demo and a 4-step tiny imitation checkpoint (through scripts/train.py)."""
+    root = tmp_path_factory.mktemp("imitation")
+    demos, run = root / "demos", root / "run"
+    generate_demos(
+        DemoJob(skills=(SKILL,), episodes_per_skill=1, seed=0, out=demos, progress=False)
+    )
+    cmd = [
+        sys.executable,
+        "scripts/train.py",
+        "experiment=quickstart",
+        f"suite={SKILL}",
+        f"data.dir={demos}",
+        f"data.cache_dir={root / 'cache'}",
+        "data.batch_size=4",
+        "train.steps=4",
+        "train.progress=false",
+        f"out={run}",
+    ]
+    proc = subprocess.run(
+        cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env={**os.environ}
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return run, root / "cache"
+
+
+def _config(run: Path, out: Path, iterations: int) -> DaggerConfig:
+    return DaggerConfig(
+        checkpoint=str(run),
+        out=str(out),
+        suite=SKILL,
+        iterations=iterations,
+        episodes_per_skill=1,
+        train_steps=2,
+        eval_episodes=1,
+        max_steps=12,
+        progress=False,
+    )
+
+
+@pytest.mark.sim
+@pytest.mark.render
+@pytest.mark.slow
+def test_dagger_iterations_grow_the_buffer_with_expert_labels_and_resume(
+    imitation_run: tuple[Path, Path], tmp_path: Path
+) -> None:
+    from mopa_rl.data import make_demo_buffer
+    from mopa_rl.envs import make_env, make_expert
+
+    run, cache = imitation_run
+    out = tmp_path / "dagger"
+    summary = run_dagger(_config(run, out, 1))
+    assert [r["iteration"] for r in summary["iterations"]] == [0, 1]
+    for k in (0, 1):
+        results = json.loads((out / f"iter_{k}" / "results.json").read_text())
+        assert list(results["skills"]) == [SKILL]
+    state = json.loads((out / "state.json").read_text())
+    first = state["iterations"][1]
+    assert first["beta"] == 1.0 and first["train"]["steps"] == 2
+    data, episodes = load_rollouts(out / "iter_1" / "rollouts")
+    assert first["collected"]["appended_frames"] == sum(e.length for e in episodes) == data.shape[0]
+    assert all(e.length == 12 for e in episodes)
+
+    # Labels are the expert's actions on the visited states: replay the (beta = 1, expert-driven)
+    # episode from its seed and ask an independent expert.
+    e = episodes[0]
+    env = make_env(SKILL, obs_mode="state", sim_backend="cpu")
+    expert = make_expert(env)
+    td = env.reset(seed=e.seed)
+    for t in range(6):
+        label = expert(td)["action"][0]
+        assert torch.allclose(data[ACTION_KEY][t], label, atol=1e-4), t
+        assert torch.allclose(data[STATE_KEY][t], td["observation", "state"][0], atol=1e-4)
+        td = env.step(td.set("action", data[ACTION_KEY][t][None]))["next"]
+    env.close()
+
+    # The buffer on disk grew by exactly the appended rows, labels included.
+    assert json.loads((out / "appended.json").read_text()) == {"episodes": 1, "dirty": False}
+    demo_rows = len(make_demo_buffer(run.parent / "demos", cache_dir=cache, progress=False))
+    grown = make_demo_buffer(
+        run.parent / "demos", cache_dir=cache, append_dir=out / "appended", progress=False
+    )
+    assert len(grown) == demo_rows + data.shape[0]
+    rows = grown.storage[demo_rows : demo_rows + data.shape[0]]
+    assert torch.equal(rows[ACTION_KEY], data[ACTION_KEY])
+
+    # Resume for one more iteration (beta halves); the first iteration is kept as it was.
+    summary = run_dagger(_config(run, out, 2))
+    state = json.loads((out / "state.json").read_text())
+    assert state["finished"] == 2 and state["iterations"][1] == first
+    assert state["iterations"][2]["beta"] == 0.5 and state["iterations"][2]["train"]["steps"] == 4
+    assert [r["iteration"] for r in summary["iterations"]] == [0, 1, 2]
+
+    # A run killed while appending leaves the marker dirty: the append folder is rebuilt from the
+    # finished iterations' staged rollouts, to the same episodes.
+    (out / "appended.json").write_text(json.dumps({"episodes": 3, "dirty": True}))
+    run_dagger(_config(run, out, 2))
+    assert json.loads((out / "appended.json").read_text()) == {"episodes": 2, "dirty": False}
+    assert (out / "success_curve.png").exists() is False  # the script draws it, not the library
+
+
+@pytest.mark.sim
+@pytest.mark.render
+@pytest.mark.slow
+def test_dagger_script_writes_the_summary_and_curve(
+    imitation_run: tuple[Path, Path], tmp_path: Path
+) -> None:
+    run, _ = imitation_run
+    out = tmp_path / "script"
+    cmd = [
+        sys.executable,
+        "scripts/dagger.py",
+        f"checkpoint={run}",
+        f"suite={SKILL}",
+        "iterations=1",
+        "episodes_per_skill=1",
+        "train_steps=1",
+        "eval_episodes=1",
+        "max_steps=8",
+        "labels=self",
+        "progress=false",
+        f"out={out}",
+    ]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert "| iteration |" in proc.stdout and (out / "success_curve.png").stat().st_size > 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["labels"] == "self" and len(summary["iterations"]) == 2
+    bad = subprocess.run(
+        [*cmd[:2], f"checkpoint={out / 'nope'}", f"out={tmp_path / 'bad'}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert bad.returncode != 0 and "neither a checkpoint folder" in bad.stderr
