@@ -25,12 +25,14 @@ import json
 import os
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from omegaconf import MISSING, OmegaConf
 from tensordict import TensorDict
+
+from mopa_rl.train.checkpoint import resolve_checkpoint
 
 __all__ = ["DaggerConfig", "beta_at", "run_dagger"]
 
@@ -69,8 +71,6 @@ class DaggerConfig:
     """Demo folder (null: the imitation run's ``data.dir``)."""
     device: str = "cpu"
     progress: bool = True
-    skills: list[str] = field(default_factory=list)
-    """Filled in from ``suite``."""
 
 
 def beta_at(cfg: DaggerConfig, k: int) -> float:
@@ -82,21 +82,6 @@ def _write_json(path: Path, data: Any) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=1))
     os.replace(tmp, path)
-
-
-def _checkpoint_dir(path: str) -> Path:
-    from mopa_rl.train.checkpoint import latest_checkpoint
-
-    p = Path(path)
-    if (p / "model.safetensors").is_file() and (p / "meta.json").is_file():
-        return p
-    last = latest_checkpoint(p) if p.is_dir() else None
-    if last is None:
-        raise FileNotFoundError(
-            f"checkpoint={path}: neither a checkpoint folder (model.safetensors + meta.json) nor a "
-            "training run with checkpoints/last"
-        )
-    return last
 
 
 def _train_config(cfg: DaggerConfig, ckpt: Path, out: Path) -> Any:
@@ -150,14 +135,14 @@ class DaggerRun:
             # The starting point is fixed when a run begins: the same checkpoint= argument
             # continues it even if that imitation run has written newer checkpoints since.
             same = state.get("checkpoint_arg") == self.cfg.checkpoint
-            if not same and state["checkpoint"] != str(_checkpoint_dir(self.cfg.checkpoint)):
+            if not same and state["checkpoint"] != str(resolve_checkpoint(self.cfg.checkpoint)):
                 raise ValueError(
                     f"{self.out} continues a DAgger run from {state['checkpoint']}, not "
                     f"checkpoint={self.cfg.checkpoint}; choose another out="
                 )
             return state
         return {
-            "checkpoint": str(_checkpoint_dir(self.cfg.checkpoint)),
+            "checkpoint": str(resolve_checkpoint(self.cfg.checkpoint)),
             "checkpoint_arg": self.cfg.checkpoint,
             "finished": 0,
             "appended_episodes": 0,

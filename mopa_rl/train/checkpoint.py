@@ -37,6 +37,7 @@ __all__ = [
     "latest_checkpoint",
     "load_ema_state",
     "load_trainer_state",
+    "resolve_checkpoint",
     "restore_rng_state",
     "save_checkpoint",
 ]
@@ -100,6 +101,20 @@ def latest_checkpoint(run_dir: str | Path) -> Path | None:
             return target
         raise FileNotFoundError(f"{last} points to {target}, which is not a complete checkpoint")
     return None
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint folder given itself or a training run folder (its newest checkpoint)."""
+    p = Path(path)
+    if (p / "model.safetensors").is_file() and (p / "meta.json").is_file():
+        return p
+    last = latest_checkpoint(p) if p.is_dir() else None
+    if last is None:
+        raise FileNotFoundError(
+            f"checkpoint={path}: neither a checkpoint folder (model.safetensors + meta.json) nor a "
+            "training run with checkpoints/last"
+        )
+    return last
 
 
 def _fsync_tree(path: Path) -> None:
