@@ -70,6 +70,7 @@ def make_collector(
     max_steps: int = 200,
     label: bool = True,
     frames_per_batch: int = 50,
+    ray_address: str | None = None,
 ) -> Any:
     """A collector yielding batches of ``episodes`` complete trajectories, forever.
 
@@ -78,14 +79,18 @@ def make_collector(
             env in this process, only for one skill).
         policy: the acting module (e.g. :class:`~mopa_rl.online.mixture.MixturePolicy`).
         seed: offsets the workers' episode-seed generators (worker ``i`` uses ``seed + i``).
-        kind: ``"sync"`` (MultiSyncCollector), ``"async"`` (MultiAsyncCollector) or ``"single"``.
+        kind: ``"sync"`` (MultiSyncCollector), ``"async"`` (MultiAsyncCollector), ``"single"``
+            (Collector in this process) or ``"ray"`` (TorchRL's RayCollector: one Ray actor per
+            env, on this machine or on a Ray cluster; needs the ``ray`` extra).
         frames_per_batch: polling granularity of the workers (frames between hand-offs).
+        ray_address: ``kind="ray"``: an existing cluster (``"auto"`` or ``"HOST:6379"``; null:
+            start a local one with one CPU per env).
     """
     import torch.multiprocessing as mp
     from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
     from torchrl.weight_update import SharedMemWeightSyncScheme
 
-    if kind != "single":
+    if kind in ("sync", "async"):
         # Spawned workers receive the policy's storages; the default file-descriptor strategy
         # fails on machines whose fd passing is restricted ("unable to resize file ... (22)").
         mp.set_sharing_strategy("file_system")
@@ -94,6 +99,8 @@ def make_collector(
         for i in range(workers_per_skill)
         for j, skill in enumerate(skills)
     ]
+    if kind == "ray":
+        return _ray_collector(factories, policy, episodes, frames_per_batch, ray_address)
     common = dict(
         policy=policy,
         frames_per_batch=frames_per_batch,
@@ -113,7 +120,39 @@ def make_collector(
         return MultiSyncCollector(factories, weight_sync_schemes=schemes, **common)
     if kind == "async":
         return MultiAsyncCollector(factories, weight_sync_schemes=schemes, **common)
-    raise ValueError(f"collector kind must be single|sync|async, got {kind!r}")
+    raise ValueError(f"collector kind must be single|sync|async|ray, got {kind!r}")
+
+
+def _ray_collector(
+    factories: list[EnvFactory],
+    policy: Any,
+    episodes: int,
+    frames_per_batch: int,
+    address: str | None,
+) -> Any:
+    try:
+        from torchrl.collectors.distributed import RayCollector
+    except ImportError as err:  # pragma: no cover - depends on the install
+        raise ImportError("kind='ray' needs Ray: pip install -e '.[ray]'") from err
+    import ray
+
+    init = {"address": address} if address else {"num_cpus": len(factories)}
+    init["include_dashboard"] = False
+    if ray.is_initialized():
+        init = None  # the caller already joined a cluster
+    return RayCollector(
+        factories,
+        policy=policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=2**62,  # RayCollector stops at total_frames; -1 would yield nothing
+        # Each actor assembles complete episodes; a batch holds one group per actor.
+        trajs_per_batch=max(1, -(-episodes // len(factories))),
+        collector_kwargs={"traj_format": "cat"},
+        sync=True,
+        ray_init_config=init,
+        remote_configs={"num_cpus": 1, "num_gpus": 0},
+        num_collectors=len(factories),
+    )
 
 
 @dataclass
@@ -131,21 +170,27 @@ class Trajectory:
 
 
 def split_trajectories(batch: TensorDictBase) -> list[Trajectory]:
-    """Episodes of a ``traj_format="cat"`` batch, in order of appearance."""
-    flat = batch.reshape(-1)
-    ids = flat.get(("collector", "traj_ids")).reshape(-1)
+    """Episodes of a ``traj_format="cat"`` batch, in order of appearance.
+
+    A batch of shape ``(T,)`` (multiprocess collectors) or ``(workers, T)`` (Ray: each row one
+    actor's episodes, numbered per actor) is cut where the trajectory id changes.
+    """
+    rows = [batch.reshape(-1)] if batch.ndim <= 1 else [row.reshape(-1) for row in batch.unbind(0)]
     out: list[Trajectory] = []
-    boundaries = torch.nonzero(ids[1:] != ids[:-1]).flatten().add(1).tolist()
-    for start, stop in zip([0, *boundaries], [*boundaries, len(ids)], strict=True):
-        data = flat[start:stop]
-        instruction = data[0].get("language_instruction")
-        instruction = getattr(instruction, "data", instruction)  # NonTensorData -> str
-        out.append(
-            Trajectory(
-                data=data,
-                instruction=str(instruction),
-                seed=int(data.get("episode_seed")[0]),
-                success=bool(data.get(("next", "success")).any()),
-            )
-        )
+    for flat in rows:
+        ids = flat.get(("collector", "traj_ids")).reshape(-1)
+        boundaries = torch.nonzero(ids[1:] != ids[:-1]).flatten().add(1).tolist()
+        for start, stop in zip([0, *boundaries], [*boundaries, len(ids)], strict=True):
+            out.append(_trajectory(flat[start:stop]))
     return out
+
+
+def _trajectory(data: TensorDictBase) -> Trajectory:
+    instruction = data[0].get("language_instruction")
+    instruction = getattr(instruction, "data", instruction)  # NonTensorData -> str
+    return Trajectory(
+        data=data,
+        instruction=str(instruction),
+        seed=int(data.get("episode_seed")[0]),
+        success=bool(data.get(("next", "success")).any()),
+    )

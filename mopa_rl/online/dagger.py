@@ -61,7 +61,10 @@ class DaggerConfig:
     warmup_steps: int = 20
     workers_per_skill: int = 1
     collector: str = "sync"
-    """sync (MultiSyncCollector) | async (MultiAsyncCollector) | single (this process)."""
+    """sync (MultiSyncCollector) | async (MultiAsyncCollector) | single (this process) | ray
+    (RayCollector)."""
+    ray_address: str | None = None
+    """collector=ray: an existing Ray cluster ("auto", "HOST:6379"); null: a local one."""
     eval_runs: int = 1
     eval_episodes: int = 5
     eval_workers: int = 1
@@ -254,6 +257,7 @@ class DaggerRun:
             seed=self.cfg.seed * 7919 + 1000 * self.state["finished"],
             kind=self.cfg.collector,
             max_steps=self.cfg.max_steps,
+            ray_address=self.cfg.ray_address,
         )
 
     def _push_weights(self, run: Any, collector: Any, beta: float) -> None:

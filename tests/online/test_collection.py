@@ -84,3 +84,30 @@ def test_a_failing_worker_raises_instead_of_hanging() -> None:
             next(iter(collector))
     finally:
         collector.shutdown()
+
+
+def test_ray_collector_with_two_local_workers_syncs_weights() -> None:
+    pytest.importorskip("ray")
+    policy = MixturePolicy(_linear_learner(0.1), beta=0.0, seed=0)
+    collector = make_collector(
+        [SKILL], policy, episodes=2, workers_per_skill=2, obs_mode="state", max_steps=12, kind="ray"
+    )
+    try:
+        with _Deadline(300):
+            batches = iter(collector)
+            first = split_trajectories(next(batches))
+            assert len(first) == 2 and len({t.seed for t in first}) == 2  # one per Ray actor
+            for t in first:
+                assert t.length == 12 and torch.allclose(
+                    t.data["action"], torch.full((12, 11), 0.1)
+                )
+                assert t.data[EXPERT_ACTION_KEY].shape == (12, 11)
+            torch.nn.init.constant_(policy.learner.module.bias, -0.2)
+            collector.update_policy_weights_(TensorDict.from_module(policy))
+            new = torch.full((12, 11), -0.2)
+            later = []
+            while not any(torch.allclose(t.data["action"], new) for t in later):
+                assert len(later) < 12, "Ray actors never acted with the pushed weights"
+                later.extend(split_trajectories(next(batches)))
+    finally:
+        collector.shutdown()
