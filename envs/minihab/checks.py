@@ -97,6 +97,17 @@ def _common(
     }
 
 
+def _settled(checks: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The part of every MS-HAB success shared by all skills: end effector and arm at rest,
+    robot static, cumulative force within the limit ``(B,)``."""
+    return (
+        checks["ee_rest"]
+        & checks["robot_rest"]
+        & checks["is_static"]
+        & checks["cumulative_force_within_limit"]
+    )
+
+
 def pick_checks(
     is_grasped: torch.Tensor,
     tcp_pos: torch.Tensor,
@@ -119,13 +130,7 @@ def pick_checks(
         **_common(tcp_pos, ee_rest_pos, qvel, cumulative_force, cfg),
     }
     checks["robot_rest"] = robot_at_rest(qpos, grasping=True, cfg=cfg)
-    checks["success"] = (
-        is_grasped
-        & checks["ee_rest"]
-        & checks["robot_rest"]
-        & checks["is_static"]
-        & checks["cumulative_force_within_limit"]
-    )
+    checks["success"] = is_grasped & _settled(checks)
     return checks
 
 
@@ -148,14 +153,7 @@ def place_checks(
     }
     checks["obj_at_goal"] = torch.linalg.norm(obj_pos - goal_pos, dim=1) <= cfg.obj_goal_thresh
     checks["robot_rest"] = robot_at_rest(qpos, grasping=False, cfg=cfg)
-    checks["success"] = (
-        ~is_grasped
-        & checks["obj_at_goal"]
-        & checks["ee_rest"]
-        & checks["robot_rest"]
-        & checks["is_static"]
-        & checks["cumulative_force_within_limit"]
-    )
+    checks["success"] = ~is_grasped & checks["obj_at_goal"] & _settled(checks)
     return checks
 
 
@@ -199,13 +197,7 @@ def articulation_checks(
     }
     # MS-HAB holds Open/Close to the non-grasping rest tolerance (0.2 rad, torso 1 cm).
     checks["robot_rest"] = robot_at_rest(qpos, grasping=False, cfg=cfg)
-    checks["success"] = (
-        done
-        & checks["ee_rest"]
-        & checks["robot_rest"]
-        & checks["is_static"]
-        & checks["cumulative_force_within_limit"]
-    )
+    checks["success"] = done & _settled(checks)
     return checks
 
 
