@@ -177,8 +177,6 @@ class DaggerRun:
 
     # -- the loop ---------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
-        from mopa_rl.eval.protocol import evaluate_suite
-        from mopa_rl.eval.runner import PolicySpec
         from mopa_rl.train.builders import make_logger
         from mopa_rl.train.checkpoint import latest_checkpoint
         from mopa_rl.train.distributed import init_distributed, shutdown
@@ -206,7 +204,7 @@ class DaggerRun:
             meta = {**run_meta(tc, ctx), "dagger": asdict(cfg)}
             logger = make_logger(tc, train_dir, run.logger_state)
             if self.state["finished"] == 0 and not self.state["iterations"]:
-                report = self._evaluate(evaluate_suite, PolicySpec, ckpt, 0)
+                report = self._evaluate(ckpt, 0)
                 self.state["iterations"].append(
                     {"iteration": 0, "beta": None, "collected": {}, "eval": report}
                 )
@@ -218,7 +216,7 @@ class DaggerRun:
                         collector = self._make_collector(run)
                     record = self._iteration(k, run, collector, fit, logger, meta)
                     saved = run.save(meta) or latest_checkpoint(train_dir)
-                    record["eval"] = self._evaluate(evaluate_suite, PolicySpec, saved, k)
+                    record["eval"] = self._evaluate(saved, k)
                     record["checkpoint"] = str(saved)
                     self.state["finished"] = k
                     self.state["iterations"].append(record)
@@ -242,8 +240,11 @@ class DaggerRun:
 
         from .mixture import MixturePolicy
 
-        learner = copy.deepcopy(run.ema.module if run.ema is not None else run.policy).eval()
-        return MixturePolicy(make_chunk_executor(learner), beta=1.0, seed=self.cfg.seed)
+        # The workers act with a copy: training keeps changing the learner's own weights.
+        self._acting_policy = copy.deepcopy(
+            run.ema.module if run.ema is not None else run.policy
+        ).eval()
+        return MixturePolicy(make_chunk_executor(self._acting_policy), beta=1.0, seed=self.cfg.seed)
 
     def _make_collector(self, run: Any) -> Any:
         from .collection import make_collector
@@ -264,12 +265,7 @@ class DaggerRun:
         """Learner weights and beta into the acting copy, then to the workers (TorchRL's weight
         update, no files)."""
         source = run.ema.module if run.ema is not None else run.policy
-        learner = self._actor.learner
-        target = getattr(learner, "td_module", None) or getattr(learner, "module", None) or learner
-        state = {k: v.detach().cpu() for k, v in source.state_dict().items()}
-        missing = _load_into(target, state)
-        if missing:
-            raise RuntimeError(f"could not push learner weights: {missing[:5]} ...")
+        self._acting_policy.load_state_dict(source.state_dict(), strict=True)
         self._actor.set_beta(beta)
         collector.update_policy_weights_(TensorDict.from_module(self._actor))
 
@@ -358,10 +354,14 @@ class DaggerRun:
         for k in range(1, self.state["finished"] + 1):
             self._append(run, self.out / f"iter_{k}" / "rollouts")
 
-    def _evaluate(self, evaluate_suite: Any, policy_spec: Any, ckpt: Path, k: int) -> dict:
+    def _evaluate(self, ckpt: Path, k: int) -> dict:
+        """The paper's protocol on ``ckpt``, the same held-out seeds every iteration."""
+        from mopa_rl.eval.protocol import evaluate_suite
+        from mopa_rl.eval.runner import PolicySpec
+
         cfg = self.cfg
         report, _ = evaluate_suite(
-            policy_spec("checkpoint", str(ckpt)),
+            PolicySpec("checkpoint", str(ckpt)),
             self.skills,
             runs=cfg.eval_runs,
             episodes=cfg.eval_episodes,
@@ -372,20 +372,6 @@ class DaggerRun:
         )
         print(f"[dagger] iteration {k} evaluation: suite mean {report.mean:.1f}%", flush=True)
         return report.to_dict()
-
-
-def _load_into(module: Any, state: dict[str, Any]) -> list[str]:
-    """Load ``state`` into ``module`` (or the MoPA policy inside a wrapper); returns missing keys."""
-    import torch
-
-    for candidate in [module, *module.modules()]:
-        if not isinstance(candidate, torch.nn.Module):
-            continue
-        own = candidate.state_dict()
-        if set(own) == set(state):
-            candidate.load_state_dict(state, strict=True)
-            return []
-    return sorted(set(state))
 
 
 def run_dagger(cfg: DaggerConfig | Any) -> dict[str, Any]:
