@@ -74,6 +74,8 @@ class TrainLoopConfig:
     """ddp | fsdp (under torchrun; ignored for a single process)."""
     threads: int = 0
     """torch intra-op threads (0: torch's default)."""
+    image_shift: int = 0
+    """Random-shift augmentation of every training image by up to this many pixels (0: off)."""
     progress: bool = True
 
 

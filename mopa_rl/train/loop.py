@@ -153,7 +153,7 @@ def fit(run: TrainingRun, until: int, logger: Any, meta: dict[str, Any]) -> FitS
 
     run.model.train()
     while run.step < until:
-        losses, grad_norm = _update(run, next(batches), autocast)
+        losses, grad_norm = _update(run, run.augment(next(batches)), autocast)
         loss_value = float(losses[0].detach())
         bar.update(1)
         if run.step % cfg.train.log_every == 0 or run.step == until:

@@ -8,6 +8,8 @@ from typing import Any
 
 import torch
 
+from mopa_rl.data.augment import RandomShift
+
 from .builders import (
     make_ema,
     make_loss,
@@ -63,6 +65,10 @@ class TrainingRun:
             g["initial_lr"] for g in self.optimizer.param_groups
         ]  # set by the scheduler
         self.ema = make_ema(self.policy, cfg.optim.ema_decay)
+        self.augment = RandomShift(
+            cfg.train.image_shift,
+            torch.Generator(device=ctx.device).manual_seed(cfg.train.seed * 7_919 + ctx.rank),
+        )
         self.step = 0
         self.logger_state: dict[str, Any] | None = None
 
@@ -88,6 +94,7 @@ class TrainingRun:
         return {
             "buffer": self.buffer.state_dict(),
             "loss_generator": self.loss.generator.get_state(),
+            "augment_generator": self.augment.generator.get_state(),
             "rng": capture_rng_state(),
         }
 
@@ -124,6 +131,8 @@ class TrainingRun:
         mine = ranks[self.ctx.rank]
         self.buffer.load_state_dict(mine["buffer"])
         self.loss.generator.set_state(mine["loss_generator"])
+        if "augment_generator" in mine:  # absent in checkpoints written before augmentation
+            self.augment.generator.set_state(mine["augment_generator"])
         restore_rng_state(mine["rng"])
 
     def load(self, ckpt: Path) -> None:

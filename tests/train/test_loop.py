@@ -41,9 +41,12 @@ def test_train_writes_checkpoints_and_logs(demo_dir: Path, cache_dir: Path, tmp_
         assert (last / name).is_file(), name
     state = load_trainer_state(last)  # weights_only: plain tensors and values
     assert state["step"] == 6 and {"optimizer", "scheduler", "ranks", "world_size"} <= set(state)
-    assert state["world_size"] == 1 and {"buffer", "rng", "loss_generator"} <= set(
-        state["ranks"][0]
-    )
+    assert state["world_size"] == 1 and {
+        "buffer",
+        "rng",
+        "loss_generator",
+        "augment_generator",
+    } <= set(state["ranks"][0])
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
         "last",
         "step_00000003",
@@ -59,7 +62,13 @@ def test_train_writes_checkpoints_and_logs(demo_dir: Path, cache_dir: Path, tmp_
 def test_sigkill_then_resume_ends_with_the_uninterrupted_weights(
     demo_dir: Path, cache_dir: Path, tmp_path: Path
 ) -> None:
-    common = ("train.steps=24", "train.checkpoint_every=6", "optim.ema_decay=0.9")
+    # With image augmentation on: its shift generator must resume exactly too.
+    common = (
+        "train.steps=24",
+        "train.checkpoint_every=6",
+        "optim.ema_decay=0.9",
+        "train.image_shift=4",
+    )
     straight = tmp_path / "straight"
     run_train(demo_dir, cache_dir, straight, *common)
 
