@@ -14,6 +14,7 @@ seed: 0
 prefetch: 0
 append_dir: null
 append_shard_rows: 50000
+appended_fraction: 0.0
 embodiment: fetch
 held_tolerance: 0.0001
 stats_reservoir: 131072

@@ -37,6 +37,8 @@ class DemoBufferConfig:
     append_dir: str | None = None
     #: Capacity of each append shard, in rows.
     append_shard_rows: int = 50_000
+    #: Share of each batch drawn from appended (online) rows; 0: all rows alike.
+    appended_fraction: float = 0.0
     #: Embodiment registry name.
     embodiment: str = "fetch"
     #: Largest held (head) action accepted without a warning.

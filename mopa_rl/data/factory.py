@@ -37,6 +37,7 @@ def open_demo_buffer(
     append_dir: str | Path | None = None,
     append_shard_rows: int = 50_000,
     built: bool = False,
+    appended_fraction: float = 0.0,
 ) -> DemoReplayBuffer:
     """Open a committed cache entry (zero-copy memory maps) as a :class:`DemoReplayBuffer`."""
     meta = DemoMetadata.load(entry)
@@ -54,7 +55,7 @@ def open_demo_buffer(
         storage=ShardedStorage(shards),
         meta=meta,
         horizon=horizon,
-        sampler=DemoSampler(sampling),
+        sampler=DemoSampler(sampling, appended_fraction, base_rows=meta.num_frames),
         batch_size=batch_size,
         generator=torch.Generator().manual_seed(seed),
         prefetch=prefetch,
@@ -74,6 +75,7 @@ def make_demo_buffer(
     prefetch: int = 0,
     append_dir: str | Path | None = None,
     append_shard_rows: int = 50_000,
+    appended_fraction: float = 0.0,
     embodiment: str | Embodiment = "fetch",
     held_tolerance: float = 1e-4,
     stats_reservoir: int = 131072,
@@ -97,6 +99,7 @@ def make_demo_buffer(
         append_dir: folder for episodes appended later (:meth:`DemoReplayBuffer.append_episode`);
             reopening it restores them.
         append_shard_rows: capacity of each append shard.
+        appended_fraction: share of each batch drawn from appended rows (see :class:`DemoSampler`).
         embodiment: maps native actions to whole-body ones (registry name or instance).
         held_tolerance: largest held (head) action accepted without a warning.
         stats_reservoir: reservoir size for the percentile estimates (:mod:`mopa_rl.data.stats`).
@@ -137,4 +140,5 @@ def make_demo_buffer(
         append_dir=append_dir,
         append_shard_rows=append_shard_rows,
         built=built,
+        appended_fraction=appended_fraction,
     )

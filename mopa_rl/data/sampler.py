@@ -37,14 +37,31 @@ class DemoSampler(Sampler):
         mode: ``"uniform"``: every stored step equally likely; ``"skill_balanced"``: a skill drawn
             uniformly among those present, then a step uniformly within it (each skill gets
             ``1 / n_skills`` of the samples whatever its number of steps).
+        appended_fraction: share of every batch drawn uniformly from the rows appended after the
+            ``base_rows`` converted demo rows (DAgger / online rollouts), the rest by ``mode``
+            from the demo rows. ``0`` treats all rows alike. Without it a few thousand online
+            states among tens of thousands of demo rows are almost never sampled (RLPD-style
+            symmetric sampling uses 0.5). While nothing is appended every row is a demo row.
+        base_rows: number of converted demo rows (they come first in the storage).
     """
 
     requires_shared_state = True  # the draw log must stay with the buffer that consumes batches
 
-    def __init__(self, mode: SamplingMode = "uniform") -> None:
+    def __init__(
+        self,
+        mode: SamplingMode = "uniform",
+        appended_fraction: float = 0.0,
+        base_rows: int | None = None,
+    ) -> None:
         if mode not in ("uniform", "skill_balanced"):
             raise ValueError(f"sampling mode must be 'uniform' or 'skill_balanced', got {mode!r}")
+        if not 0.0 <= appended_fraction < 1.0:
+            raise ValueError(f"appended_fraction must be in [0, 1), got {appended_fraction}")
+        if appended_fraction > 0 and base_rows is None:
+            raise ValueError("appended_fraction > 0 needs base_rows (the number of demo rows)")
         self.mode = mode
+        self.appended_fraction = appended_fraction
+        self.base_rows = base_rows
         self._draws = 0
         self._log: dict[int, torch.Tensor] = {}
         self._lock = threading.Lock()
@@ -69,9 +86,18 @@ class DemoSampler(Sampler):
         with self._lock:
             self._log[self._draws] = rng.get_state()
             self._draws += 1
+            base = n
+            if self.appended_fraction > 0 and n > self.base_rows:
+                base = self.base_rows
+            k = round(self.appended_fraction * batch_size) if base < n else 0
             if self.mode == "uniform":
-                return torch.randint(n, (batch_size,), generator=rng), {}
-            return self._balanced(storage, n, batch_size, rng), {}
+                demo = torch.randint(base, (batch_size - k,), generator=rng)
+            else:
+                demo = self._balanced(storage, base, batch_size - k, rng)
+            if k == 0:
+                return demo, {}
+            online = torch.randint(base, n, (k,), generator=rng)
+            return torch.cat([demo, online]), {}
 
     def _skill_index(self, storage: Storage, n: int) -> tuple[torch.Tensor, ...]:
         """Rows grouped by skill: (rows sorted by skill, count per skill, start of each group, skills present)."""

@@ -56,6 +56,10 @@ class DaggerConfig:
     actions)."""
     train_steps: int = 300
     """Optimizer steps per iteration."""
+    appended_fraction: float = 0.5
+    """Share of each fine-tuning batch drawn from the appended (online) rows, the rest from the
+    demos (0: all rows alike, as in Ross et al.; with a few thousand online states among tens of
+    thousands of demo rows that samples them a few percent of the time)."""
     lr: float | None = None
     """Peak learning rate of the fine-tuning (null: the imitation run's)."""
     warmup_steps: int = 20
@@ -100,6 +104,7 @@ def _train_config(cfg: DaggerConfig, ckpt: Path, out: Path) -> Any:
     if cfg.data_dir is not None:
         tc.data.dir, tc.data.paths = cfg.data_dir, []
     tc.data.append_dir = str(out / "appended")
+    tc.data.appended_fraction = cfg.appended_fraction
     tc.train.steps = cfg.iterations * cfg.train_steps
     tc.train.checkpoint_every = cfg.train_steps
     tc.train.device, tc.train.progress = cfg.device, cfg.progress

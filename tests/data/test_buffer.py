@@ -277,6 +277,38 @@ def test_appended_episodes_are_sampled_persisted_and_kept_out_of_the_cache(
         reopened.append_episode(bad, skill="x", instruction="y")
 
 
+@pytest.mark.parametrize("sampling", ["uniform", "skill_balanced"])
+def test_appended_fraction_draws_that_share_of_every_batch_from_appended_rows(
+    suite: dict, tmp_path: Path, sampling: str
+) -> None:
+    kw = {
+        "cache_dir": suite["cache"],
+        "batch_size": 40,
+        "sampling": sampling,
+        "appended_fraction": 0.25,
+        "seed": 2,
+        "progress": False,
+    }
+    buf = make_demo_buffer(suite["root"], append_dir=tmp_path / "online", **kw)
+    # nothing appended yet: every row is a demo row, the whole batch comes from them
+    assert buf.sample().get("index").max() < 25
+    buf.append_episode(_episode_td(4, 100.0), skill="dagger/pick", instruction="pick")
+    seen_demo, seen_online = set(), set()
+    for _ in range(20):
+        idx = buf.sample().get("index")
+        online = idx >= 25
+        assert int(online.sum()) == 10, "a quarter of the 40 rows must be appended rows"
+        seen_demo |= set(idx[~online].tolist())
+        seen_online |= set(idx[online].tolist())
+    assert seen_online == {25, 26, 27, 28} and len(seen_demo) > 20
+    # the mixed stream is seeded and resumes like any other
+    again = make_demo_buffer(suite["root"], append_dir=tmp_path / "online", **kw)
+    ref = make_demo_buffer(suite["root"], append_dir=tmp_path / "online", **kw)
+    assert all(torch.equal(x, y) for x, y in zip(_stream(again, 3), _stream(ref, 3), strict=True))
+    with pytest.raises(ValueError, match=r"appended_fraction must be in \[0, 1\), got 1.5"):
+        make_demo_buffer(suite["root"], **{**kw, "appended_fraction": 1.5})
+
+
 def test_held_action_warning_is_aggregated_per_file(tmp_path: Path, make_file) -> None:
     make_file(tmp_path / "src" / "h.h5", [3, 3, 3], head_action=0.5)
     with pytest.warns(
