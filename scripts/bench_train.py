@@ -31,6 +31,8 @@ class BenchTrainConfig:
     """Demo folder to use; null writes synthetic demos (8 episodes of 150 steps)."""
     threads: int = 0
     """torch threads (0: default)."""
+    image_shift: int = 0
+    """train.image_shift of the measured runs (random-shift augmentation; 0: off)."""
     out: str = "bench_out/train"
 
 
@@ -59,6 +61,7 @@ def _run(bench: BenchTrainConfig, demos: Path, work: Path, prefetch: int) -> dic
     cfg.data.batch_size, cfg.data.prefetch = bench.batch_size, prefetch
     cfg.train.steps, cfg.train.checkpoint_every, cfg.train.log_every = bench.steps, 10**9, 10**9
     cfg.train.device, cfg.train.progress, cfg.train.threads = "cpu", False, bench.threads
+    cfg.train.image_shift = bench.image_shift
     cfg.optim.warmup_steps = 10
     result = train(cfg)
     return {
