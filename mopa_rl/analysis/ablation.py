@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .io import write_json
+from .io import write_json, write_text
 
 __all__ = [
     "VARIANT_LABELS",
@@ -38,6 +38,7 @@ __all__ = [
     "available_variants",
     "check_variants",
     "eval_command",
+    "retarget_paths",
     "run_variant",
     "train_command",
     "variant_metrics",
@@ -196,6 +197,17 @@ def _check_settings(status: dict[str, Any], settings: dict[str, Any], vdir: Path
         )
 
 
+def retarget_paths(tmp: Path, final: Path) -> None:
+    """Point the paths ``scripts/evaluate.py`` wrote inside ``tmp`` (video files in
+    ``episodes.jsonl`` and the reports) at ``final``, where ``tmp`` is about to be renamed."""
+    old, new = json.dumps(str(tmp))[1:-1], json.dumps(str(final))[1:-1]
+    for f in tmp.iterdir():
+        if f.is_file() and f.suffix in (".json", ".jsonl", ".md", ".csv"):
+            text = f.read_text()
+            if old in text:
+                write_text(f, text.replace(old, new))
+
+
 def run_variant(
     settings: AblationSettings, variant: str, out: Path, scripts: Path, workers: int = 1
 ) -> VariantOutcome:
@@ -235,6 +247,7 @@ def run_variant(
     )
     if rc != 0:
         return fail("eval", rc, vdir / "eval.log")
+    retarget_paths(tmp, eval_dir)
     shutil.rmtree(eval_dir, ignore_errors=True)
     os.replace(tmp, eval_dir)
     write_json(status_file, {**status, "status": "done"})

@@ -17,6 +17,7 @@ from mopa_rl.analysis.ablation import (
     VariantOutcome,
     available_variants,
     check_variants,
+    retarget_paths,
     train_command,
 )
 from mopa_rl.analysis.ablation_table import ablation_rows, markdown_table
@@ -24,6 +25,22 @@ from mopa_rl.analysis.ablation_table import ablation_rows, markdown_table
 from .conftest import ROOT
 
 SKILL = "MiniHAB-PickApple-v0"
+
+
+def test_paths_written_into_the_temporary_eval_folder_point_at_the_final_one(
+    tmp_path: Path,
+) -> None:
+    tmp, final = tmp_path / "v" / "eval.tmp", tmp_path / "v" / "eval"
+    (tmp / "videos").mkdir(parents=True)
+    episode = {"skill": SKILL, "success": False, "video": str(tmp / "videos" / "ep0.mp4")}
+    (tmp / "episodes.jsonl").write_text(json.dumps(episode) + "\n")
+    (tmp / "results.json").write_text(json.dumps({"mean": 0.0}))
+    retarget_paths(tmp, final)
+    os.replace(tmp, final)
+    moved = json.loads((final / "episodes.jsonl").read_text())
+    assert moved["video"] == str(final / "videos" / "ep0.mp4")
+    assert json.loads((final / "results.json").read_text()) == {"mean": 0.0}
+    assert not list(final.glob(".*tmp*")), "no temporary file is left behind"
 
 
 def test_variants_are_the_config_files_and_bad_names_are_named() -> None:
