@@ -25,7 +25,7 @@ class RandomShift:
 
     Args:
         pad: largest shift in pixels (``0`` leaves images untouched).
-        generator: source of the shifts (on the device of the images).
+        generator: source of the shifts (a CPU generator avoids a device sync per batch).
     """
 
     def __init__(self, pad: int, generator: torch.Generator) -> None:
@@ -43,7 +43,7 @@ class RandomShift:
         padded = F.pad(images.float(), (p, p, p, p), mode="replicate")
         offsets = torch.randint(
             0, 2 * p + 1, (b, 2), generator=self.generator, device=self.generator.device
-        ).tolist()
+        ).tolist()  # host ints to slice with
         out = torch.stack([padded[i, :, y : y + h, x : x + w] for i, (y, x) in enumerate(offsets)])
         return out.round().to(images.dtype)
 

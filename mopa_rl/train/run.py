@@ -65,9 +65,11 @@ class TrainingRun:
             g["initial_lr"] for g in self.optimizer.param_groups
         ]  # set by the scheduler
         self.ema = make_ema(self.policy, cfg.optim.ema_decay)
+        # A CPU generator: the shifts are a few ints per sample, and drawing them on the GPU would
+        # cost a device sync every step (they are read back to slice the images).
         self.augment = RandomShift(
             cfg.train.image_shift,
-            torch.Generator(device=ctx.device).manual_seed(cfg.train.seed * 7_919 + ctx.rank),
+            torch.Generator().manual_seed(cfg.train.seed * 7_919 + ctx.rank),
         )
         self.step = 0
         self.logger_state: dict[str, Any] | None = None
