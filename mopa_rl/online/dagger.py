@@ -61,7 +61,9 @@ class DaggerConfig:
     demos (0: all rows alike, as in Ross et al.; with a few thousand online states among tens of
     thousands of demo rows that samples them a few percent of the time)."""
     lr: float | None = None
-    """Peak learning rate of the fine-tuning (null: the imitation run's)."""
+    """Peak learning rate of the fine-tuning (null: the rate the imitation run had reached at the
+    checkpoint, i.e. its schedule is continued rather than restarted at its peak). The fine-tuning
+    also continues the checkpoint's AdamW moments and EMA weights."""
     warmup_steps: int = 20
     workers_per_skill: int = 1
     collector: str = "sync"
@@ -91,6 +93,15 @@ def _write_json(path: Path, data: Any) -> None:
     os.replace(tmp, path)
 
 
+def _lr_scale_at(tc: Any, step: int) -> float:
+    """The imitation schedule's multiplier at ``step`` (``tc`` still holds the imitation run's
+    warmup, length and floor)."""
+    from mopa_rl.train.schedule import WarmupCosine
+
+    o = tc.optim
+    return WarmupCosine(o.warmup_steps, tc.train.steps, o.min_lr_ratio)(step)
+
+
 def _train_config(cfg: DaggerConfig, ckpt: Path, out: Path) -> Any:
     """The imitation run's config, retargeted at the DAgger run (append folder, step budget)."""
     from mopa_rl.train.config import TrainConfig
@@ -100,6 +111,7 @@ def _train_config(cfg: DaggerConfig, ckpt: Path, out: Path) -> Any:
         raise KeyError(f"{ckpt / 'meta.json'}: no 'config' entry (not a scripts/train.py run?)")
     base = OmegaConf.merge(OmegaConf.structured(TrainConfig), meta["config"])
     tc: TrainConfig = OmegaConf.to_object(base)
+    scale = _lr_scale_at(tc, int(meta.get("step", tc.train.steps)))
     tc.out, tc.resume, tc.suite = str(out / "train"), True, cfg.suite
     if cfg.data_dir is not None:
         tc.data.dir, tc.data.paths = cfg.data_dir, []
@@ -112,6 +124,10 @@ def _train_config(cfg: DaggerConfig, ckpt: Path, out: Path) -> Any:
     tc.eval.every = 0
     if cfg.lr is not None:
         tc.optim.lr = cfg.lr
+    else:
+        tc.optim.lr *= scale
+        if tc.optim.backbone_lr is not None:
+            tc.optim.backbone_lr *= scale
     tc.optim.warmup_steps = min(cfg.warmup_steps, max(tc.train.steps - 1, 0))
     return tc
 
@@ -205,7 +221,7 @@ class DaggerRun:
                 # was killed between saving it and recording the iteration).
                 run.load(Path(self.state["iterations"][-1]["checkpoint"]))
             else:
-                self._load_weights(run, ckpt)
+                run.start_from(ckpt)
             meta = {**run_meta(tc, ctx), "dagger": asdict(cfg)}
             logger = make_logger(tc, train_dir, run.logger_state)
             if self.state["finished"] == 0 and not self.state["iterations"]:
@@ -232,13 +248,6 @@ class DaggerRun:
         finally:
             shutdown(ctx)
         return json.loads((self.out / "summary.json").read_text())
-
-    def _load_weights(self, run: Any, ckpt: Path) -> None:
-        from safetensors.torch import load_file
-
-        run.policy.load_state_dict(load_file(ckpt / "model.safetensors"), strict=True)
-        if run.ema is not None:
-            run.ema.module.load_state_dict(run.policy.state_dict(), strict=True)
 
     def _acting(self, run: Any) -> Any:
         from mopa_rl.models import make_chunk_executor

@@ -158,19 +158,50 @@ class TrainingRun:
         self.scheduler.load_state_dict(state["scheduler"])
         self._apply_configured_schedule()
         self._load_rank_state(state)
-        ema = load_ema_state(ckpt)
-        if self.ema is not None and ema is not None:
-            self.ema.module.load_state_dict(
-                {
-                    k[len("module.") :] if k.startswith("module.") else k: v
-                    for k, v in ema.items()
-                    if k != "n_averaged"
-                },
-                strict=True,
-            )
-            self.ema.n_averaged.fill_(int(ema["n_averaged"]))
+        self._load_ema(ckpt)
         self.step = int(state["step"])
         self.logger_state = state.get("logger")
+
+    def _load_ema(self, ckpt: Path) -> bool:
+        """The checkpoint's EMA weights into this run's EMA; False when either has none."""
+        ema = load_ema_state(ckpt)
+        if self.ema is None or ema is None:
+            return False
+        self.ema.module.load_state_dict(
+            {
+                k[len("module.") :] if k.startswith("module.") else k: v
+                for k, v in ema.items()
+                if k != "n_averaged"
+            },
+            strict=True,
+        )
+        self.ema.n_averaged.fill_(int(ema["n_averaged"]))
+        return True
+
+    def start_from(self, ckpt: Path) -> None:
+        """Continue another run's training in this one (fine-tuning, DAgger): its weights, its EMA
+        weights and its AdamW moments, with this run's own schedule, data stream and step 0.
+
+        The moments matter: a fresh AdamW's first updates are about ``lr`` per parameter whatever
+        the gradient (bias-corrected ``m / sqrt(v)`` is close to +-1), which knocks a converged
+        policy off before the fine-tuning data can steer it.
+        """
+        if self.fsdp:
+            raise ValueError("start_from is not supported with train.distributed=fsdp")
+        from safetensors.torch import load_file
+
+        self.policy.load_state_dict(load_file(ckpt / "model.safetensors"), strict=True)
+        try:
+            self.optimizer.load_state_dict(load_trainer_state(ckpt)["optimizer"])
+        except (ValueError, KeyError) as err:
+            raise ValueError(
+                f"{ckpt / 'trainer_state.pt'}: its optimizer state does not fit this model "
+                f"(another model config or optim.backbone_lr split?): {err}"
+            ) from err
+        self._apply_configured_schedule()
+        if self.ema is not None and not self._load_ema(ckpt):
+            # No EMA in the checkpoint: average from its weights on.
+            self.ema.module.load_state_dict(self.policy.state_dict(), strict=True)
 
     def _apply_configured_schedule(self) -> None:
         """After loading: the schedule follows the current config (peak learning rates, warmup,

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -211,3 +212,47 @@ def test_dagger_script_writes_the_summary_and_curve(
         timeout=300,
     )
     assert bad.returncode != 0 and "neither a checkpoint folder" in bad.stderr
+
+
+@pytest.mark.sim
+@pytest.mark.render
+@pytest.mark.slow
+def test_dagger_continues_the_checkpoints_weights_moments_and_learning_rate(
+    imitation_run: tuple[Path, Path], tmp_path: Path
+) -> None:
+    from safetensors.torch import load_file
+
+    from mopa_rl.online.dagger import _train_config
+    from mopa_rl.train.checkpoint import load_trainer_state, resolve_checkpoint
+    from mopa_rl.train.distributed import init_distributed
+    from mopa_rl.train.run import TrainingRun
+    from mopa_rl.train.schedule import WarmupCosine
+
+    run_dir, _ = imitation_run
+    ckpt, out = resolve_checkpoint(str(run_dir)), tmp_path / "d"
+    cfg = _config(run_dir, out, 2)
+    meta = json.loads((ckpt / "meta.json").read_text())
+    o, steps = meta["config"]["optim"], meta["config"]["train"]["steps"]
+    reached = o["lr"] * WarmupCosine(o["warmup_steps"], steps, o["min_lr_ratio"])(meta["step"])
+    tc = _train_config(cfg, ckpt, out)
+    assert tc.optim.lr == pytest.approx(reached) and tc.optim.lr < o["lr"]
+    assert _train_config(replace(cfg, lr=1e-4), ckpt, out).optim.lr == 1e-4
+
+    tc.optim.ema_decay = 0.9  # the checkpoint has no EMA: it must start from its weights
+    run = TrainingRun(tc, init_distributed("cpu"), out / "train")
+    run.start_from(ckpt)
+    weights = load_file(ckpt / "model.safetensors")
+    for name, value in run.policy.state_dict().items():
+        assert torch.equal(value, weights[name]), name
+    for name, value in run.ema.module.state_dict().items():
+        assert torch.equal(value, weights[name]), name
+    saved = load_trainer_state(ckpt)["optimizer"]["state"]
+    now = run.optimizer.state_dict()["state"]
+    assert saved.keys() == now.keys() and len(saved) > 0
+    for i in saved:
+        assert torch.equal(saved[i]["exp_avg_sq"], now[i]["exp_avg_sq"]), i
+        assert torch.equal(saved[i]["step"], now[i]["step"]), i
+    # The fine-tuning's own schedule from step 0 (its warmup), not the saved run's rate.
+    first = reached * WarmupCosine(tc.optim.warmup_steps, tc.train.steps, tc.optim.min_lr_ratio)(0)
+    assert run.optimizer.param_groups[0]["lr"] == pytest.approx(first)
+    assert run.step == 0
