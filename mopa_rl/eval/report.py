@@ -43,13 +43,15 @@ class EpisodeResult:
 
 @dataclass(frozen=True)
 class SkillScore:
-    """A skill's success over runs, in percent."""
+    """A skill's success over runs, in percent, and its mean episode return over all episodes
+    (MS-HAB's dense reward: it separates policies on a CPU budget where success is still 0)."""
 
     skill: str
     mean: float
     std: float
     runs: tuple[float, ...]
     episodes: int
+    mean_return: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,7 @@ class SuiteReport:
                     "std": s.std,
                     "runs": list(s.runs),
                     "episodes": s.episodes,
+                    "mean_return": s.mean_return,
                 }
                 for s in self.skills
             },
@@ -93,11 +96,13 @@ def summarize(
             results is an error, so a silently missing skill cannot inflate the mean.
     """
     by_skill: dict[str, dict[int, list[bool]]] = defaultdict(lambda: defaultdict(list))
+    returns: dict[str, list[float]] = defaultdict(list)
     order: list[str] = []
     for r in results:
         if r.skill not in by_skill:
             order.append(r.skill)
         by_skill[r.skill][r.run].append(bool(r.success))
+        returns[r.skill].append(float(r.ret))
     skills = list(skills) if skills is not None else order
     missing = [s for s in skills if s not in by_skill]
     if missing:
@@ -107,8 +112,16 @@ def summarize(
         runs = by_skill[skill]
         rates = [100.0 * sum(v) / len(v) for _, v in sorted(runs.items())]
         mean, std = _mean_std(rates)
+        rets = returns[skill]
         scores.append(
-            SkillScore(skill, mean, std, tuple(rates), sum(len(v) for v in runs.values()))
+            SkillScore(
+                skill,
+                mean,
+                std,
+                tuple(rates),
+                sum(len(v) for v in runs.values()),
+                sum(rets) / len(rets),
+            )
         )
     return SuiteReport(name, tuple(scores), sum(s.mean for s in scores) / len(scores))
 
@@ -163,11 +176,20 @@ def write_report(
             "std": s.std,
             "runs": " ".join(f"{v:.1f}" for v in s.runs),
             "episodes": s.episodes,
+            "mean_return": s.mean_return,
         }
         for r in reports
         for s in r.skills
     ] + [
-        {"method": r.name, "skill": "MEAN", "mean": r.mean, "std": "", "runs": "", "episodes": ""}
+        {
+            "method": r.name,
+            "skill": "MEAN",
+            "mean": r.mean,
+            "std": "",
+            "runs": "",
+            "episodes": "",
+            "mean_return": "",
+        }
         for r in reports
     ]
     tmp = paths["csv"].with_name("results.csv.tmp")

@@ -8,17 +8,31 @@ from typing import Any
 __all__ = ["plot_curve", "summary_table"]
 
 
+def _mean_return(row: dict[str, Any]) -> str:
+    """The macro-average of the skills' mean episode returns ("-" for results written before
+    evaluation recorded returns)."""
+    rets = [s.get("mean_return") for s in row["skills"].values()]
+    if not rets or any(r is None for r in rets):
+        return "-"
+    return f"{sum(rets) / len(rets):.1f}"
+
+
 def summary_table(summary: dict[str, Any]) -> str:
-    """Markdown: one row per iteration (0 = the imitation start), per-skill success and mean (%)."""
+    """Markdown: one row per iteration (0 = the imitation start), per-skill success and mean (%),
+    then the mean episode return (it moves before success does on a small budget)."""
     rows = summary["iterations"]
     skills = list(rows[0]["skills"]) if rows else []
     head = "| iteration | " + " | ".join(
         s.removeprefix("MiniHAB-").removesuffix("-v0") for s in skills
     )
-    lines = [head + " | mean |", "|---" * (len(skills) + 2) + "|"]
+    lines = [head + " | mean | mean return |", "|---" * (len(skills) + 3) + "|"]
     for r in rows:
         cells = [f"{r['skills'][s]['mean']:.1f}" for s in skills]
-        lines.append(f"| {r['iteration']} | " + " | ".join(cells) + f" | {r['mean']:.1f} |")
+        lines.append(
+            f"| {r['iteration']} | "
+            + " | ".join(cells)
+            + f" | {r['mean']:.1f} | {_mean_return(r)} |"
+        )
     return "\n".join(lines)
 
 

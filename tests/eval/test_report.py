@@ -17,7 +17,7 @@ def _results() -> list[EpisodeResult]:
     out = []
     for run, wins in enumerate([3, 2, 4]):
         out += [
-            EpisodeResult("MiniHAB-PickApple-v0", run, 100 * run + i, i < wins, 10)
+            EpisodeResult("MiniHAB-PickApple-v0", run, 100 * run + i, i < wins, 10, float(i))
             for i in range(4)
         ]
     for run, wins in enumerate([0, 1, 2]):
@@ -38,6 +38,8 @@ def test_summary_matches_numpy() -> None:
     assert b.mean == pytest.approx(50.0) and b.std == pytest.approx(np.std([0, 50, 100]))
     assert rep.mean == pytest.approx((a.mean + b.mean) / 2)  # macro-average over skills
     assert (a.episodes, b.episodes) == (12, 6)
+    # Mean return over every episode of the skill (returns 0, 1, 2, 3 in each of the 3 runs).
+    assert a.mean_return == pytest.approx(1.5) and b.mean_return == 0.0
 
 
 def test_missing_skill_is_an_error_not_a_silent_gap() -> None:
@@ -59,6 +61,8 @@ def test_write_report_files(tmp_path: Path) -> None:
     }
     rows = list(csv.DictReader(paths["csv"].open()))
     assert {r["method"] for r in rows} == {"mopa", "expert"} and rows[-1]["skill"] == "MEAN"
+    assert float(rows[0]["mean_return"]) == pytest.approx(1.5)
+    assert data["skills"]["MiniHAB-PickApple-v0"]["mean_return"] == pytest.approx(1.5)
     assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert len(paths["episodes"].read_text().splitlines()) == len(_results())
     assert not list(tmp_path.glob("*.tmp*"))
