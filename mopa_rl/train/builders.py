@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -109,6 +110,11 @@ def make_logger(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None) -
     backend = cfg.logger.backend
     if backend not in ("csv", "tensorboard", "wandb"):
         raise ValueError(f"logger.backend must be csv|tensorboard|wandb, got {backend!r}")
+    if state is not None:
+        # TorchRL restores the folder it saved (an absolute path): a run that was moved or copied
+        # before resuming would go on logging into the old run's folder. The experiment name is
+        # kept, so the moved folder's files are continued.
+        state = {**state, "log_dir": os.path.abspath(run_dir / "logs")}
     kwargs: dict[str, Any] = {}
     if backend == "wandb":
         kwargs["wandb_kwargs"] = {"project": cfg.logger.project, "dir": str(run_dir)}
