@@ -12,7 +12,7 @@ third-person camera), and prints the table.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +46,11 @@ class EvaluateConfig:
     """Actions executed per chunk (null: the policy's, 2 of 4)."""
     with_expert: bool = False
     """Also evaluate the privileged experts on the same seeds (upper reference row)."""
+    expert_dims: list[int] = field(default_factory=list)
+    """Diagnostic hybrid: the expert supplies these whole-body action dims every step (Fetch:
+    0-6 arm, 7 gripper, 8 torso, 9-10 base), the checkpoint the rest."""
+    expert_prob: float = 0.0
+    """Diagnostic hybrid: the expert's whole action on this share of steps, at random."""
     out: str = MISSING
 
 
@@ -97,7 +102,16 @@ def main(dcfg: Any) -> None:
     if cfg.policy == "checkpoint":
         ckpt = resolve_checkpoint(cfg.checkpoint)
         name = ckpt.parent.parent.name if ckpt.parent.name == "checkpoints" else ckpt.name
-        specs.append((PolicySpec("checkpoint", str(ckpt), cfg.ema, cfg.n_exec), f"MoPA ({name})"))
+        dims = _check_assist(cfg, ckpt)
+        spec = PolicySpec("checkpoint", str(ckpt), cfg.ema, cfg.n_exec, dims, cfg.expert_prob)
+        label = f"MoPA ({name})"
+        if spec.assisted:
+            label += f" + expert dims {list(dims)} / p={cfg.expert_prob:g}"
+        specs.append((spec, label))
+    elif cfg.expert_dims or cfg.expert_prob:
+        raise ValueError(
+            "expert_dims / expert_prob make a checkpoint a hybrid: use policy=checkpoint"
+        )
     if cfg.policy == "expert" or cfg.with_expert:
         specs.append((PolicySpec("expert"), "expert"))
     reports, episodes = [], []
@@ -116,6 +130,25 @@ def main(dcfg: Any) -> None:
         f"[evaluate] wrote {out / 'results.json'}, {out / 'results.md'}, {out / 'success.png'}"
         + (f", videos in {out / 'videos'}" if cfg.videos else "")
     )
+
+
+def _check_assist(cfg: EvaluateConfig, ckpt: Path) -> tuple[int, ...]:
+    """``expert_dims`` as a tuple, checked against the checkpoint's action size."""
+    import json
+
+    if not 0.0 <= cfg.expert_prob <= 1.0:
+        raise ValueError(f"expert_prob must be in [0, 1], got {cfg.expert_prob}")
+    if not cfg.expert_dims:
+        return ()
+    embodiment = json.loads((ckpt / "config.json").read_text()).get("embodiment", {})
+    size = len(embodiment.get("action_names", ())) or None
+    bad = [d for d in cfg.expert_dims if d < 0 or (size is not None and d >= size)]
+    if bad or len(set(cfg.expert_dims)) != len(cfg.expert_dims):
+        raise ValueError(
+            f"expert_dims={list(cfg.expert_dims)}: need distinct indices in 0..{(size or 1) - 1} "
+            f"of the whole-body action ({ckpt / 'config.json'})"
+        )
+    return tuple(cfg.expert_dims)
 
 
 def _episodes(out: Path) -> list[Any]:

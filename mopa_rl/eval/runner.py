@@ -41,12 +41,24 @@ class EpisodeSpec:
 
 @dataclass(frozen=True)
 class PolicySpec:
-    """What a worker should act with: ``kind`` is ``"checkpoint"`` (``path``) or ``"expert"``."""
+    """What a worker should act with: ``kind`` is ``"checkpoint"`` (``path``) or ``"expert"``.
+
+    ``expert_dims`` / ``expert_prob`` make a checkpoint a diagnostic hybrid: the expert's values
+    on those whole-body action dims every step, and the expert's whole action with probability
+    ``expert_prob`` per step (seeded per episode). They show which part of the action the learner
+    gets wrong; a hybrid row is not the policy's score.
+    """
 
     kind: str
     path: str | None = None
     ema: bool = True
     n_exec: int | None = None
+    expert_dims: tuple[int, ...] = ()
+    expert_prob: float = 0.0
+
+    @property
+    def assisted(self) -> bool:
+        return bool(self.expert_dims) or self.expert_prob > 0
 
 
 # -- acting -----------------------------------------------------------------------------------
@@ -66,22 +78,50 @@ def _load_actor(spec: PolicySpec, device: str) -> Any:
 
 
 def _actor_for(
-    env: Any, policy: Any, n_exec: int | None
+    env: Any, policy: Any, n_exec: int | None, assist: PolicySpec | None = None
 ) -> tuple[Callable[[Any], Any], Callable[[int], None]]:
-    """(act(td) -> td with "action", start_episode(seed)) for the policy or the env's expert."""
-    if policy is None:
-        from mopa_rl.envs import make_expert
+    """(act(td) -> td with "action", start_episode(seed)) for the policy or the env's expert
+    (or, with ``assist``, the policy/expert hybrid it describes)."""
+    from mopa_rl.envs import make_expert
 
+    if policy is None:
         expert = make_expert(env)
         return expert, lambda seed: None
     from mopa_rl.models import make_chunk_executor
 
     executor = make_chunk_executor(policy, n_exec)
+    if assist is not None and assist.assisted:
+        return _assisted(executor, make_expert(env), policy, assist)
 
     def start(seed: int) -> None:
         policy.set_seed(seed)
 
     return executor, start
+
+
+def _assisted(
+    executor: Callable[[Any], Any], expert: Callable[[Any], Any], policy: Any, spec: PolicySpec
+) -> tuple[Callable[[Any], Any], Callable[[int], None]]:
+    """The hybrid of :class:`PolicySpec`: the learner plans every step as usual (its chunk
+    bookkeeping is unchanged), then the expert's values replace the chosen dims."""
+    dims = list(spec.expert_dims)
+    coin = torch.Generator()
+
+    def act(td: Any) -> Any:
+        label = expert(td.clone())[keys.ACTION_KEY]
+        td = executor(td)
+        action = td[keys.ACTION_KEY].clone()
+        if dims:
+            action[..., dims] = label[..., dims].to(action.dtype)
+        if spec.expert_prob > 0 and float(torch.rand((), generator=coin)) < spec.expert_prob:
+            action = label.to(action.dtype).clone()
+        return td.set(keys.ACTION_KEY, action)
+
+    def start(seed: int) -> None:
+        policy.set_seed(seed)
+        coin.manual_seed(seed)
+
+    return act, start
 
 
 def run_episodes(
@@ -92,8 +132,10 @@ def run_episodes(
     n_exec: int | None = None,
     video_dir: str | Path | None = None,
     obs_mode: str = "rgb",
+    assist: PolicySpec | None = None,
 ) -> list[EpisodeResult]:
-    """Run ``episodes`` in this process with ``policy`` (a MoPA policy, or ``None`` = the expert)."""
+    """Run ``episodes`` in this process with ``policy`` (a MoPA policy, or ``None`` = the expert;
+    ``assist``: a :class:`PolicySpec` whose ``expert_dims`` / ``expert_prob`` make it a hybrid)."""
     from torchrl.envs import InitTracker, TransformedEnv
     from torchrl.envs.utils import step_mdp
 
@@ -112,7 +154,7 @@ def run_episodes(
                 )
                 envs[spec.skill] = (
                     TransformedEnv(env, InitTracker()),
-                    _actor_for(env, policy, n_exec),
+                    _actor_for(env, policy, n_exec, assist),
                 )
             tenv, (act, start) = envs[spec.skill]
             results.append(_episode(tenv, act, start, spec, max_steps, video_dir, step_mdp))
@@ -205,6 +247,7 @@ def _worker_task(
         max_steps=max_steps,
         n_exec=policy_spec.n_exec,
         video_dir=video_dir,
+        assist=policy_spec,
     )
 
 
@@ -239,7 +282,12 @@ def run_episodes_parallel(
         out = []
         for e in episodes:
             (r,) = run_episodes(
-                [e], policy, max_steps=max_steps, n_exec=policy_spec.n_exec, video_dir=video_dir
+                [e],
+                policy,
+                max_steps=max_steps,
+                n_exec=policy_spec.n_exec,
+                video_dir=video_dir,
+                assist=policy_spec,
             )
             out.append(r)
             if on_result is not None:

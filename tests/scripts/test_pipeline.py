@@ -103,3 +103,37 @@ def test_demos_train_resume_evaluate(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "expert" / "results.json").read_text())["mean"] == 100.0, (
         expert.stdout
     )
+
+    # The diagnostic hybrid with every dim from the expert is the expert, step for step.
+    hybrid = [
+        "scripts/evaluate.py",
+        f"checkpoint={run}",
+        f"suite={SKILL}",
+        "runs=1",
+        "episodes=1",
+        "workers=1",
+        "expert_dims=[0,1,2,3,4,5,6,7,8,9,10]",
+        f"out={tmp_path / 'hybrid'}",
+    ]
+    out = _run(*hybrid)
+    assert "+ expert dims [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10]" in out.stdout
+    (ours,) = _episodes(tmp_path / "hybrid")
+    (theirs,) = _episodes(tmp_path / "expert")
+    assert (ours["success"], ours["steps"]) == (theirs["success"], theirs["steps"])
+    assert abs(ours["ret"] - theirs["ret"]) < 1e-6
+    for bad, message in (
+        ("expert_prob=1.5", "expert_prob must be in [0, 1]"),
+        ("expert_dims=[3,11]", "expert_dims=[3, 11]: need distinct indices in 0..10"),
+    ):
+        proc = subprocess.run(
+            [sys.executable, *hybrid[:-2], bad, f"out={tmp_path / 'bad'}"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
+
+
+def _episodes(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
