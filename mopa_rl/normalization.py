@@ -8,7 +8,11 @@ Two modes, as in the flow-matching VLA literature:
   robust to outliers in long-tailed actions such as gripper commands).
 
 Dimensions with (near) zero spread, e.g. a state entry that is always 0 in a task, pass through
-unchanged apart from the shift, so that normalizing never divides by zero.
+unchanged apart from the shift, so that normalizing never divides by zero. ``min_scale`` floors the
+scale of dimensions the data barely moves: Fetch's wrist roll has an action std of 0.0014 in
+top-down MiniHAB demos, so the expert's corrections on states off the demos (DAgger labels, 0.17
+std) would become normalized targets of about 100 that swamp every other dimension's loss, and a
+learner's state a little off the demos would become an input far outside what the model saw.
 """
 
 from __future__ import annotations
@@ -96,12 +100,18 @@ class Normalizer(nn.Module):
     Args:
         stats: statistics of the quantity, ``(D,)`` each.
         mode: ``"meanstd"``, ``"quantile"`` or ``"identity"``.
+        min_scale: floor of the scale, in the quantity's own units (0: only the zero-spread
+            rule above). Ignored by ``"identity"``.
     """
 
-    def __init__(self, stats: NormStats, mode: NormMode = "meanstd") -> None:
+    def __init__(
+        self, stats: NormStats, mode: NormMode = "meanstd", min_scale: float = 0.0
+    ) -> None:
         super().__init__()
         if mode not in ("meanstd", "quantile", "identity"):
             raise ValueError(f"normalization mode must be meanstd|quantile|identity, got {mode!r}")
+        if not min_scale >= 0.0:
+            raise ValueError(f"min_scale must be >= 0, got {min_scale}")
         self.mode = mode
         if mode == "meanstd":
             shift, scale = stats.mean, stats.std
@@ -110,6 +120,8 @@ class Normalizer(nn.Module):
         else:
             shift, scale = torch.zeros(stats.dim), torch.ones(stats.dim)
         scale = torch.where(scale.abs() < _EPS, torch.ones_like(scale), scale)
+        if mode != "identity" and min_scale > 0.0:
+            scale = scale.clamp_min(min_scale)
         self.register_buffer("shift", shift.clone())
         self.register_buffer("scale", scale.clone())
 

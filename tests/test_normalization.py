@@ -58,3 +58,34 @@ def test_bad_stats_are_refused(tmp_path) -> None:
         NormStats.from_dict({"mean": [0.0]}, source="x.json")
     with pytest.raises(ValueError, match="normalization mode"):
         Normalizer(_stats(), "minmax")
+
+
+def test_min_scale_floors_barely_moving_dimensions() -> None:
+    # A dimension the demos barely move (std 1e-3, like Fetch's wrist roll under top-down
+    # grasps) keeps a label 0.1 off its mean at 0.1 / floor, not at 100 standard deviations.
+    stats = NormStats(
+        mean=torch.tensor([0.0, 0.0, 0.0]),
+        std=torch.tensor([0.5, 1e-3, 0.0]),
+        q01=torch.tensor([-1.0, -1e-3, 0.0]),
+        q99=torch.tensor([1.0, 1e-3, 0.0]),
+    )
+    x = torch.tensor([[0.5, 0.1, 0.1]])
+    torch.testing.assert_close(Normalizer(stats, "meanstd")(x), torch.tensor([[1.0, 100.0, 0.1]]))
+    for mode in ("meanstd", "quantile"):
+        floored = Normalizer(stats, mode, min_scale=0.05)
+        # the well-spread dimension is untouched, the barely moving one is divided by the floor,
+        # the constant one still passes through
+        torch.testing.assert_close(floored(x), torch.tensor([[0.5 / floored.scale[0], 2.0, 0.1]]))
+        torch.testing.assert_close(floored.unnormalize(floored(x)), x)
+    assert Normalizer(stats, "identity", min_scale=0.05)(x).equal(x)
+    with pytest.raises(ValueError, match=r"min_scale must be >= 0, got -1\.0"):
+        Normalizer(stats, "meanstd", min_scale=-1.0)
+
+
+def test_the_policy_floors_its_normalizers_as_configured() -> None:
+    from mopa_rl.models.config import PolicyConfig
+
+    cfg = PolicyConfig()
+    assert (cfg.state_norm_min_scale, cfg.action_norm_min_scale) == (0.01, 0.05)
+    with pytest.raises(ValueError, match=r"action_norm_min_scale must be >= 0, got -0\.1"):
+        PolicyConfig(action_norm_min_scale=-0.1)

@@ -16,6 +16,8 @@ queries_per_bank: 8
 variant: mopa
 state_norm: meanstd
 action_norm: meanstd
+state_norm_min_scale: 0.01   # scale floors: see PolicyConfig
+action_norm_min_scale: 0.05
 
 backbone:
   preset: qwen3vl-2b

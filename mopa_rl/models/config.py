@@ -137,6 +137,12 @@ class PolicyConfig:
     variant: str = "mopa"
     state_norm: str = "meanstd"
     action_norm: str = "meanstd"
+    #: floors of the normalizers' scales (state in its own units: m, rad, m/s; actions in the
+    #: controller's [-1, 1]): dims the demos barely move would otherwise blow small off-demo
+    #: deviations up into huge inputs and targets (see :class:`mopa_rl.normalization.Normalizer`).
+    #: Only used when a policy is built from statistics; checkpoints carry their own scales.
+    state_norm_min_scale: float = 0.01
+    action_norm_min_scale: float = 0.05
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -146,6 +152,9 @@ class PolicyConfig:
                 raise ValueError(
                     f"{name} must be one of {_NORM_MODES}, got {getattr(self, name)!r}"
                 )
+        for name in ("state_norm_min_scale", "action_norm_min_scale"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if len(self.image_size) != 2:
             raise ValueError(f"image_size must be [H, W], got {list(self.image_size)}")
         if not 1 <= self.n_exec <= self.chunk_size:

@@ -68,8 +68,10 @@ class MoPAPolicy(TensorDictModuleBase):
         self.perception = perception
         self.action_head = action_head
         stats = _check_stats(norm_stats, cfg.state_dim, embodiment.action_dim)
-        self.state_normalizer = Normalizer(stats["state"], cfg.state_norm)
-        self.action_normalizer = Normalizer(stats["action"], cfg.action_norm)
+        self.state_normalizer = Normalizer(stats["state"], cfg.state_norm, cfg.state_norm_min_scale)
+        self.action_normalizer = Normalizer(
+            stats["action"], cfg.action_norm, cfg.action_norm_min_scale
+        )
         self.in_keys = [image_key(c) for c in self.cameras] + [STATE_KEY, INSTRUCTION_KEY]
         self.out_keys = [ACTION_CHUNK_KEY, ACTION_KEY]
         self.generator: torch.Generator | None = None
