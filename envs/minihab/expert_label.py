@@ -29,15 +29,17 @@ class ExpertLabel(Transform):
 
     Args:
         out_key: where the label goes (default ``"expert_action"``).
+        coach: label with the coaching expert (see :class:`~.experts_skills.SkillPolicy`).
     """
 
-    def __init__(self, out_key: NestedKey = EXPERT_ACTION_KEY) -> None:
+    def __init__(self, out_key: NestedKey = EXPERT_ACTION_KEY, coach: bool = False) -> None:
         super().__init__(in_keys=[], out_keys=[out_key])
+        self.coach = coach
         self._expert: MiniHABExpert | None = None
 
     def _label(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self._expert is None:
-            self._expert = MiniHABExpert(self.parent.base_env)
+            self._expert = MiniHABExpert(self.parent.base_env, coach=self.coach)
         return tensordict.set(self.out_keys[0], self._expert.actions())
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:

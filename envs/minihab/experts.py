@@ -35,6 +35,8 @@ class MiniHABExpert(TensorDictModuleBase):
 
     Args:
         env: a :class:`~mopa_rl.envs.ManiSkillEnv` over a MiniHAB skill.
+        coach: label a learner's states rather than demonstrate (see
+            :class:`~.experts_skills.SkillPolicy`): DAgger's labeller.
 
     ``forward(td)`` sets ``td["action"]``: float32 ``(B, 11)`` in [-1, 1] for the env's current state.
     """
@@ -42,7 +44,7 @@ class MiniHABExpert(TensorDictModuleBase):
     in_keys: ClassVar[list] = []  # reads the simulator, not the tensordict
     out_keys: ClassVar[list] = [ACTION_KEY]
 
-    def __init__(self, env) -> None:
+    def __init__(self, env, coach: bool = False) -> None:
         super().__init__()
         base = getattr(getattr(env, "gym_env", None), "unwrapped", None)
         if not isinstance(base, MiniHABEnv):
@@ -51,7 +53,7 @@ class MiniHABExpert(TensorDictModuleBase):
                 f"'MiniHAB-...')), got {type(env).__name__} wrapping {type(base).__name__}"
             )
         self.env = env
-        self.policy = SkillPolicy()
+        self.policy = SkillPolicy(coach=coach)
 
     @property
     def sim(self) -> MiniHABEnv:
@@ -75,6 +77,7 @@ class MiniHABExpert(TensorDictModuleBase):
         return tensordict
 
 
-def make_expert(env) -> MiniHABExpert:
-    """The privileged expert of a MiniHAB env made by :func:`mopa_rl.envs.make_env`."""
-    return MiniHABExpert(env)
+def make_expert(env, coach: bool = False) -> MiniHABExpert:
+    """The privileged expert of a MiniHAB env made by :func:`mopa_rl.envs.make_env` (``coach``:
+    DAgger's labeller, see :class:`~.experts_skills.SkillPolicy`)."""
+    return MiniHABExpert(env, coach=coach)

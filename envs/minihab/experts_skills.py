@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .experts_arm import ARM_REST, GRIPPER_CLOSE, GRIPPER_OPEN, ArmTargets, Frame, joint_action
-from .experts_nav import drive_to
+from .experts_nav import NavConfig, drive_to
 from .experts_state import Snapshot
 from .grasps import (
     BOWL_GRASP_BELOW_RIM,
@@ -42,6 +42,8 @@ _RADIAL_SEARCH = [0.0, *(d for k in range(1, 16) for d in (-0.02 * k, 0.02 * k))
 _UP = np.array([0.0, 0.0, 1.0])
 _CARTESIAN_GAIN = 0.6  # joint-space tracking bends straight-line moves; lead the target back
 _NEAR = (0.05, 0.07, 0.07)  # along (m), lateral (m), yaw (rad): the base counts as standing
+_COACH_LATERAL = 0.12  # coach: the base counts as standing this far (m) to the side of its pose
+_COACH_NAV = NavConfig(arrive_lateral=_COACH_LATERAL)
 
 
 @dataclass(frozen=True)
@@ -67,12 +69,22 @@ class SkillPolicy:
     calls): Pick and Place here, Open and Close in :class:`~.experts_furniture.FurniturePolicy`.
 
     ``policy(snapshot)`` returns the action; :meth:`decide` also tells which phase chose it.
+
+    Args:
+        arm: the IK (shared between calls).
+        coach: label for a learner (DAgger) rather than demonstrate: a base that arrives up to
+            12 cm (instead of 5-7 cm) to the side of its stand pose counts as standing, so the
+            label is "work from here" (the arm works in the current base frame) instead of the
+            exact expert's long back-up-and-re-enter manoeuvre, which a learner whose base stops
+            a few centimetres off cannot tell apart from standing (He et al., 2012, "imitation
+            learning by coaching"). Pick and Place only.
     """
 
-    def __init__(self, arm: ArmTargets | None = None) -> None:
+    def __init__(self, arm: ArmTargets | None = None, coach: bool = False) -> None:
         from .experts_furniture import FurniturePolicy  # it builds on Decision, defined here
 
         self.arm = arm or ArmTargets()
+        self.coach = coach
         self.furniture = FurniturePolicy(self.arm)
 
     def __call__(self, s: Snapshot) -> np.ndarray:
@@ -156,7 +168,8 @@ class SkillPolicy:
         rel = s.base[:2] - stand[:2]
         along, lateral = float(rel @ heading), float(rel @ [-heading[1], heading[0]])
         yaw = abs(float(wrap_angle(s.base[2] - stand[2])))
-        if abs(along) < _NEAR[0] and abs(lateral) < _NEAR[1] and yaw < _NEAR[2]:
+        near_lateral = _COACH_LATERAL if self.coach else _NEAR[1]
+        if abs(along) < _NEAR[0] and abs(lateral) < near_lateral and yaw < _NEAR[2]:
             return True
         close = np.linalg.norm(rel) < _ZONE and yaw < _ZONE
         engaged = np.linalg.norm(s.tcp[:2] - point[:2]) < 0.1 and s.tcp[2] < point[2] + 1.2 * PRE
@@ -166,7 +179,7 @@ class SkillPolicy:
         self, s: Snapshot, stand: np.ndarray, point_in_stand: np.ndarray, gripper: float
     ) -> Decision:
         """Drive to ``stand``; pre-shape the arm over ``point_in_stand`` in the standing frame."""
-        nav = drive_to(s.base, stand)
+        nav = drive_to(s.base, stand, _COACH_NAV) if self.coach else drive_to(s.base, stand)
         preshape = abs(nav.heading_error) < _PRESHAPE_HEADING or nav.distance < 0.6
         if not preshape:
             return Decision("turn", ARM_REST, gripper, (nav.forward, nav.yaw))

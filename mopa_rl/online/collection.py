@@ -36,6 +36,7 @@ class EnvFactory:
     max_steps: int = 200
     label: bool = True
     num_envs: int = 1
+    coach: bool = False
 
     def __call__(self) -> Any:
         from torchrl.envs import Compose, InitTracker, TransformedEnv
@@ -54,7 +55,7 @@ class EnvFactory:
         if self.label:
             from mopa_rl.envs.minihab.expert_label import ExpertLabel
 
-            transforms.append(ExpertLabel())
+            transforms.append(ExpertLabel(coach=self.coach))
         return TransformedEnv(env, Compose(*transforms))
 
 
@@ -71,6 +72,7 @@ def make_collector(
     label: bool = True,
     frames_per_batch: int = 50,
     ray_address: str | None = None,
+    coach: bool = False,
 ) -> Any:
     """A collector yielding batches of ``episodes`` complete trajectories, forever.
 
@@ -85,6 +87,7 @@ def make_collector(
         frames_per_batch: polling granularity of the workers (frames between hand-offs).
         ray_address: ``kind="ray"``: an existing cluster (``"auto"`` or ``"HOST:6379"``; null:
             start a local one with one CPU per env).
+        coach: label (and, where the mixture picks the expert, act) with the coaching expert.
     """
     import torch.multiprocessing as mp
     from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
@@ -95,7 +98,7 @@ def make_collector(
         # fails on machines whose fd passing is restricted ("unable to resize file ... (22)").
         mp.set_sharing_strategy("file_system")
     factories = [
-        EnvFactory(skill, seed + i * len(skills) + j, obs_mode, max_steps, label)
+        EnvFactory(skill, seed + i * len(skills) + j, obs_mode, max_steps, label, coach=coach)
         for i in range(workers_per_skill)
         for j, skill in enumerate(skills)
     ]

@@ -51,6 +51,10 @@ class DaggerConfig:
     """Expert probability of iteration 1 (Ross et al.: beta_1 = 1) ..."""
     beta_decay: float = 0.5
     """... multiplied by this each further iteration: beta_k = beta0 * decay^(k-1)."""
+    coach: bool = False
+    """Label with the coaching expert: a base that stops up to 12 cm to the side of the stand
+    pose counts as standing (the exact expert backs up and re-enters, a manoeuvre the demos never
+    show). Also acts for the expert's share of the mixture."""
     labels: str = "expert"
     """expert (DAgger: every visited state, expert's action) | self (successful episodes, own
     actions)."""
@@ -273,6 +277,7 @@ class DaggerRun:
             kind=self.cfg.collector,
             max_steps=self.cfg.max_steps,
             ray_address=self.cfg.ray_address,
+            coach=self.cfg.coach,
         )
 
     def _push_weights(self, run: Any, collector: Any, beta: float) -> None:

@@ -86,3 +86,72 @@ def test_expert_label_transform_labels_every_state(minihab_env) -> None:
         torch.testing.assert_close(td[EXPERT_ACTION_KEY], expert.actions())
         td = env.step(td.set("action", torch.rand(1, 11, generator=gen) * 2 - 1))["next"]
     torch.testing.assert_close(td[EXPERT_ACTION_KEY], expert.actions())
+
+
+def _park_beside_stand_pose(env, lateral: float, seed: int = 3):
+    """Reset, then put the base at the Pick stand pose shifted ``lateral`` metres sideways (as a
+    learner's base may stop); returns the reset tensordict (the experts read the simulator)."""
+    import numpy as np
+
+    from mopa_rl.envs.minihab.experts_state import snapshot
+    from mopa_rl.envs.minihab.layout import fixture_under, nearest_access, stand_pose
+
+    td = env.reset(seed=seed)
+    sim = env.gym_env.unwrapped
+    s = snapshot(sim, 0)
+    fixture = fixture_under(s.obj_pos[:2], s.obj_pos[2] - s.objects.apple.bottom_offset)
+    stand = stand_pose(s.obj_pos[:2], fixture, nearest_access(fixture, s.obj_pos[:2]))
+    side = np.array([-np.sin(stand[2]), np.cos(stand[2])])
+    q = sim.agent.robot.get_qpos().clone()
+    q[0, :3] = torch.tensor([*(stand[:2] + lateral * side), stand[2]], dtype=q.dtype)
+    sim.agent.robot.set_qpos(q)
+    return td
+
+
+def _run(env, expert, td, steps: int = 160) -> tuple[bool, int]:
+    for t in range(steps):
+        td = env.step(expert(td))["next"]
+        if bool(td["done"]):
+            return bool(td["success"]), t + 1
+    return False, steps
+
+
+@pytest.mark.sim
+def test_coach_works_from_a_base_parked_beside_the_stand_pose(minihab_env) -> None:
+    """DAgger's labeller: 9-11 cm to the side, the exact expert backs up to re-enter (a manoeuvre
+    the demos never show; at 11 cm it runs out of time), the coach grasps from where it is."""
+    from mopa_rl.envs.minihab.experts_state import snapshot
+
+    env = minihab_env("MiniHAB-PickApple-v0")
+    exact, coach = make_expert(env), make_expert(env, coach=True)
+    for lateral in (0.09, -0.11):
+        td = _park_beside_stand_pose(env, lateral)
+        s = snapshot(env.gym_env.unwrapped, 0)
+        backs_up = exact.policy.decide(s)
+        assert backs_up.phase == "drive" and backs_up.base[0] < 0, backs_up
+        works = coach.policy.decide(s)
+        assert works.base == (0.0, 0.0) and works.phase not in ("turn", "drive"), works
+        ok, steps = _run(env, coach, td)
+        assert ok, f"coach at {lateral:+.2f} m: no success in {steps} steps"
+    # Where the exact expert stands anyway (on its own route), the two agree.
+    td = _park_beside_stand_pose(env, 0.03)
+    s = snapshot(env.gym_env.unwrapped, 0)
+    assert exact.policy.decide(s).phase == coach.policy.decide(s).phase
+    torch.testing.assert_close(coach.actions(), exact.actions())
+
+
+@pytest.mark.sim
+def test_collector_envs_label_with_the_coach_when_asked() -> None:
+    """DaggerConfig.coach -> make_collector -> EnvFactory -> ExpertLabel: the worker env labels a
+    parked-beside state with the coach's action, not the exact expert's back-up."""
+    from mopa_rl.envs.minihab import EXPERT_ACTION_KEY
+    from mopa_rl.online.collection import EnvFactory
+
+    for coach in (False, True):
+        env = EnvFactory("MiniHAB-PickApple-v0", seed=0, obs_mode="state", coach=coach)()
+        base = env.base_env
+        td = _park_beside_stand_pose(base, 0.09)
+        label = env.transform[-1]._label(td)[EXPERT_ACTION_KEY]  # what reset/step write
+        torch.testing.assert_close(label, make_expert(base, coach=coach).actions())
+        assert (label[0, 9] < 0) != coach  # the exact expert backs up, the coach does not
+        env.close()
