@@ -43,7 +43,6 @@ _UP = np.array([0.0, 0.0, 1.0])
 _CARTESIAN_GAIN = 0.6  # joint-space tracking bends straight-line moves; lead the target back
 _NEAR = (0.05, 0.07, 0.07)  # along (m), lateral (m), yaw (rad): the base counts as standing
 _COACH_LATERAL = 0.12  # coach: the base counts as standing this far (m) to the side of its pose
-_COACH_NAV = NavConfig(arrive_lateral=_COACH_LATERAL)
 
 
 @dataclass(frozen=True)
@@ -85,6 +84,11 @@ class SkillPolicy:
 
         self.arm = arm or ArmTargets()
         self.coach = coach
+        # The coach differs only in how far to the side the base may stand: in the navigation's
+        # arrival test and in the "base counts as standing" zone.
+        lateral = _COACH_LATERAL if coach else _NEAR[1]
+        self.near = (_NEAR[0], lateral, _NEAR[2])
+        self.nav = NavConfig(arrive_lateral=lateral) if coach else NavConfig()
         self.furniture = FurniturePolicy(self.arm)
 
     def __call__(self, s: Snapshot) -> np.ndarray:
@@ -168,8 +172,8 @@ class SkillPolicy:
         rel = s.base[:2] - stand[:2]
         along, lateral = float(rel @ heading), float(rel @ [-heading[1], heading[0]])
         yaw = abs(float(wrap_angle(s.base[2] - stand[2])))
-        near_lateral = _COACH_LATERAL if self.coach else _NEAR[1]
-        if abs(along) < _NEAR[0] and abs(lateral) < near_lateral and yaw < _NEAR[2]:
+        near = self.near
+        if abs(along) < near[0] and abs(lateral) < near[1] and yaw < near[2]:
             return True
         close = np.linalg.norm(rel) < _ZONE and yaw < _ZONE
         engaged = np.linalg.norm(s.tcp[:2] - point[:2]) < 0.1 and s.tcp[2] < point[2] + 1.2 * PRE
@@ -179,7 +183,7 @@ class SkillPolicy:
         self, s: Snapshot, stand: np.ndarray, point_in_stand: np.ndarray, gripper: float
     ) -> Decision:
         """Drive to ``stand``; pre-shape the arm over ``point_in_stand`` in the standing frame."""
-        nav = drive_to(s.base, stand, _COACH_NAV) if self.coach else drive_to(s.base, stand)
+        nav = drive_to(s.base, stand, self.nav)
         preshape = abs(nav.heading_error) < _PRESHAPE_HEADING or nav.distance < 0.6
         if not preshape:
             return Decision("turn", ARM_REST, gripper, (nav.forward, nav.yaw))
