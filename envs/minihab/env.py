@@ -35,7 +35,7 @@ from mani_skill.utils.structs.pose import vectorize_pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 
 from . import checks as C
-from .episode import EpisodeLayout, sample_furniture_layout, sample_layout
+from .episode import ARM_NOISE_JOINTS, EpisodeLayout, sample_furniture_layout, sample_layout
 from .furniture import CLOSE_FRAC
 from .furniture_target import FurnitureTarget
 from .grasps import grasp_in_gripper, held_finger_opening
@@ -260,6 +260,11 @@ class MiniHABEnv(BaseEnv):
             len(layouts), 1
         )
         qpos[:, :3] = torch.tensor(np.stack([lay.robot for lay in layouts]), dtype=torch.float32)
+        noise = torch.tensor(np.stack([lay.arm_noise for lay in layouts]), dtype=torch.float32)
+        qpos[:, list(ARM_NOISE_JOINTS)] += noise  # MS-HAB's jitter about rest
+        # Wrist flex rests 0.08 rad below its upper limit: keep the jittered pose inside.
+        limits = self.agent.robot.get_qlimits()[0].to(qpos.device)
+        qpos = torch.maximum(torch.minimum(qpos, limits[:, 1]), limits[:, 0])
         self.agent.robot.set_pose(sapien.Pose())
         self.agent.robot.set_qpos(qpos)
         self.agent.robot.set_qvel(torch.zeros_like(qpos))

@@ -7,17 +7,25 @@ the env), so ``reset(seed=s)`` rebuilds exactly the same episode. Guarantees it 
   ``TARGET_DEPTH`` in from an accessible edge, where the arm reaches it from the stand pose;
 - no other object stands within ``KEEP_OUT`` of the target or in the corridor the gripper sweeps
   from the edge to it;
-- the robot starts 1 to 2.5 m from the target, with a random heading, its footprint clear of
-  furniture and walls, and a straight drive to the approach corridor that is clear as well.
+- the robot starts as MS-HAB's spawn generator places it (``mshab/utils/gen/gen_spawn_positions.py``):
+  Pick/Place anywhere within :data:`START_RADIUS` of the target (uniform over the free floor),
+  Open/Close in a box in front of the handle (:data:`FURNITURE_START_BOX`), facing the target up to
+  a clipped Gaussian heading error, the arm's joints jittered about rest (:data:`ARM_NOISE`); on top
+  of MS-HAB's collision-free test, its footprint keeps clear of furniture and walls and a straight
+  drive to the approach corridor is clear (what the scripted demonstrators need to navigate).
 
 Open/Close skills (:func:`sample_furniture_layout`): the target is the handle of the drawer or the
 fridge door, the objects are scenery on the counter and table, and Close Drawer starts with the
-drawer open (70 to 100% of its travel; the open drawer is an obstacle for the start and the path).
+drawer open (90 to 100% of its travel, as MS-HAB; the open drawer is an obstacle for the start and
+the path).
+
+``docs/minihab.md`` compares this initial-state distribution with MS-HAB's, skill by skill.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -35,6 +43,7 @@ from .layout import (
     in_room,
     path_is_clear,
     stand_pose,
+    wrap_angle,
 )
 from .objects import ObjectSet
 
@@ -46,15 +55,29 @@ TARGET_DEPTH = (0.11, 0.25)
 TARGET_END_MARGIN = 0.25
 #: Nothing else stands this close (centre to centre, plus footprints) to the target.
 KEEP_OUT = 0.22
-#: Robot start: distance from the target, and clearances of its footprint and straight path.
-START_DISTANCE = (1.0, 2.5)
-START_CLEARANCE = 0.5
+#: Pick/Place robot start: within this distance (m) of the target, uniform over the free area
+#: (MS-HAB's ``spawn_loc_radius``: navigable positions within 2 m of the object or goal).
+START_RADIUS = 2.0
+#: Open/Close robot start: a box in the handle's frame, ``(outward min, outward max, lateral
+#: half width)`` in metres (MS-HAB's boxes: the kitchen-counter drawer from its handle link, the
+#: fridge from its body's origin, here the centre of the fridge's footprint).
+FURNITURE_START_BOX = {"drawer": (0.3, 1.5, 0.6), "fridge": (0.933, 1.833, 0.6)}
+#: Heading at the start: facing the target plus ``clip(N(0, sigma), -limit, limit)`` rad (MS-HAB).
+HEADING_NOISE = (0.25, 0.5)
+#: Arm joints at the start: rest plus ``clip(N(0, sigma), -limit, limit)`` rad on the shoulder pan
+#: and shoulder lift ... wrist roll (MS-HAB's ``robot_init_qpos_noise`` 0.2, sigma half of it).
+ARM_NOISE = (0.1, 0.2)
+#: Indices of those joints in Fetch's 15-D qpos ``[x, y, yaw, torso, head pan, shoulder pan, head
+#: tilt, shoulder lift, upperarm roll, elbow, forearm roll, wrist flex, wrist roll, fingers 2]``.
+ARM_NOISE_JOINTS = (5, 7, 8, 9, 10, 11, 12)
+#: Clearances of the start footprint (base radius 0.29 m plus a margin) and of the straight path.
+START_CLEARANCE = 0.4
 PATH_CLEARANCE = 0.42
 #: The arm at rest (and a held object) reaches this far ahead of the base centre; turning in place
 #: sweeps that circle at about 1.2 m height, above every fixture top but not clear of walls.
 ARM_SWEEP = 0.72
-#: Close Drawer starts with the drawer open this fraction of its travel.
-CLOSE_START_OPEN = (0.7, 1.0)
+#: Close Drawer starts with the drawer open this fraction of its travel (MS-HAB: 90% and more).
+CLOSE_START_OPEN = (0.9, 1.0)
 _MAX_TRIES = 500
 
 
@@ -72,6 +95,7 @@ class EpisodeLayout:
 
     Attributes:
         robot: base start ``(x, y, yaw)``.
+        arm_noise: offsets from rest of the joints :data:`ARM_NOISE_JOINTS` at the start (rad).
         target: the Pick object's or Place goal's placement (Open/Close: the handle's).
         goal: Place only: goal position (where the held object's origin must end up), world frame.
         objects: poses of every object resting on furniture (the held object of Place is absent).
@@ -83,6 +107,7 @@ class EpisodeLayout:
     goal: np.ndarray | None
     objects: dict[str, ObjectPose] = field(default_factory=dict)
     joint: float = 0.0
+    arm_noise: np.ndarray = field(default_factory=lambda: np.zeros(len(ARM_NOISE_JOINTS)))
 
 
 def _sample_target(rng: np.random.Generator, fixture: Fixture) -> Placement:
@@ -126,30 +151,58 @@ def _free_spot(
     return None
 
 
+def _clipped_normal(rng: np.random.Generator, sigma: float, limit: float, size=None) -> Any:
+    return np.clip(rng.normal(0.0, sigma, size), -limit, limit)
+
+
+def _start_is_free(xy: np.ndarray, a: np.ndarray, extra: tuple[Fixture, ...]) -> bool:
+    """Footprint clear of furniture and walls, the resting arm clear of the tall fridge, and a
+    straight drive to the approach point ``a`` (the demonstrators' route) clear as well."""
+    if not in_room(xy, ARM_SWEEP) or any(
+        f.contains(xy, START_CLEARANCE) for f in OBSTACLES + extra
+    ):
+        return False
+    if FRIDGE_SLOT.contains(xy, ARM_SWEEP):  # tall: the sweeping arm would hit it
+        return False
+    return path_is_clear(xy, a, PATH_CLEARANCE, extra=extra)
+
+
 def _sample_start(
     rng: np.random.Generator,
     target_xy: np.ndarray,
     stand: np.ndarray,
     extra: tuple[Fixture, ...] = (),
+    box: tuple[np.ndarray, np.ndarray, tuple[float, float, float]] | None = None,
 ) -> np.ndarray:
-    """A start ``START_DISTANCE`` from ``target_xy`` with a clear drive to ``stand``'s corridor
-    (``extra``: obstacles besides the fixed ones)."""
+    """A free start facing ``target_xy`` (``extra``: obstacles besides the fixed ones).
+
+    Without ``box``: uniform over the disk of radius :data:`START_RADIUS` around the target (the
+    radius drawn as ``R sqrt(u)``: uniform over the area, as MS-HAB's uniform draw over navmesh
+    vertices is). With ``box = (origin, outward, (min, max, half_width))``: uniform over that box
+    in front of a handle. Then the heading faces the target up to :data:`HEADING_NOISE`.
+    """
     a = approach_point(stand)
-    obstacles = OBSTACLES + extra
     for _ in range(_MAX_TRIES):
-        r, phi = rng.uniform(*START_DISTANCE), rng.uniform(-np.pi, np.pi)
-        xy = target_xy + r * np.array([np.cos(phi), np.sin(phi)])
-        if not in_room(xy, ARM_SWEEP) or any(f.contains(xy, START_CLEARANCE) for f in obstacles):
+        if box is None:
+            r, phi = START_RADIUS * np.sqrt(rng.uniform()), rng.uniform(-np.pi, np.pi)
+            xy = target_xy + r * np.array([np.cos(phi), np.sin(phi)])
+        else:
+            origin, out, (d0, d1, half) = box
+            side = np.array([-out[1], out[0]])
+            xy = origin + out * rng.uniform(d0, d1) + side * rng.uniform(-half, half)
+        if not _start_is_free(xy, a, extra):
             continue
-        if FRIDGE_SLOT.contains(xy, ARM_SWEEP):  # tall: the sweeping arm would hit it
-            continue
-        if not path_is_clear(xy, a, PATH_CLEARANCE, extra=extra):
-            continue
-        return np.array([xy[0], xy[1], rng.uniform(-np.pi, np.pi)])
+        to_target = np.asarray(target_xy) - xy
+        yaw = np.arctan2(to_target[1], to_target[0]) + _clipped_normal(rng, *HEADING_NOISE)
+        return np.array([xy[0], xy[1], float(wrap_angle(yaw))])
     raise RuntimeError(
         f"no free robot start found for target {np.asarray(target_xy).tolist()} after "
         f"{_MAX_TRIES} tries (layout constants leave no room?)"
     )
+
+
+def _arm_noise(rng: np.random.Generator) -> np.ndarray:
+    return _clipped_normal(rng, *ARM_NOISE, size=len(ARM_NOISE_JOINTS))
 
 
 def sample_layout(
@@ -187,8 +240,13 @@ def sample_layout(
     rest = {n: s for n, s in specs.items() if n not in poses and not (verb == "place" and n == obj)}
     _scatter(rng, rest, poses, placed, target)
     stand = stand_pose(target.xy, target.fixture, target.side)
+    robot = _sample_start(rng, target.xy, stand)
     return EpisodeLayout(
-        robot=_sample_start(rng, target.xy, stand), target=target, goal=goal, objects=poses
+        robot=robot,
+        target=target,
+        goal=goal,
+        objects=poses,
+        arm_noise=_arm_noise(rng),
     )
 
 
@@ -241,7 +299,8 @@ def sample_furniture_layout(
     """Sample one Open/Close episode of ``name`` (``"drawer"``/``"fridge"``).
 
     Open: the articulation starts closed; Close (drawer only): open by a fraction
-    :data:`CLOSE_START_OPEN` of its travel. The robot starts 1 to 2.5 m from the handle.
+    :data:`CLOSE_START_OPEN` of its travel. The robot starts in :data:`FURNITURE_START_BOX` in
+    front of the handle (the fridge: in front of its body), facing the handle.
     """
     if verb not in ("open", "close"):
         raise ValueError(f"verb must be 'open' or 'close', got {verb!r}")
@@ -254,5 +313,15 @@ def sample_furniture_layout(
     target = Placement(fixture, "-y", handle[:2].copy())
     poses = _scenery(rng, objects, target)
     extra = (_open_drawer_obstacle(joint),) if spec is DRAWER and joint > 0 else ()
-    robot = _sample_start(rng, handle[:2], spec.stand(joint), extra)
-    return EpisodeLayout(robot=robot, target=target, goal=None, objects=poses, joint=joint)
+    # MS-HAB measures the drawer's box from its handle (closed), the fridge's from its body.
+    origin = spec.handle_at(0.0)[:2] if spec is DRAWER else np.array(FRIDGE_SLOT.center)
+    box = (origin, np.array([0.0, -1.0]), FURNITURE_START_BOX[name])  # both open toward -y
+    robot = _sample_start(rng, handle[:2], spec.stand(joint), extra, box=box)
+    return EpisodeLayout(
+        robot=robot,
+        target=target,
+        goal=None,
+        objects=poses,
+        joint=joint,
+        arm_noise=_arm_noise(rng),
+    )

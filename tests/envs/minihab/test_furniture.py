@@ -77,6 +77,11 @@ def test_success_follows_the_joint_with_the_robot_at_rest(
     sim = env.gym_env.unwrapped
     for fraction, expected in fractions.items():
         td = env.reset(seed=3)
+        # MS-HAB's starts stand in front of the furniture, where the door would swing into the
+        # robot: park the base on the open floor first (the arm settles to rest below).
+        qpos = sim.agent.robot.get_qpos().clone()
+        qpos[0, :3] = torch.tensor([0.3, 0.8, np.pi / 2])
+        sim.agent.robot.set_qpos(qpos)
         lo, hi = sim.furniture.limits()[0].tolist()
         sim.furniture.set_qpos(torch.tensor([0]), torch.tensor([lo + fraction * (hi - lo)]))
         td = _settle(env, hold, td)

@@ -5,16 +5,28 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mopa_rl.envs.minihab.episode import KEEP_OUT, START_DISTANCE, TARGET_DEPTH, sample_layout
+from mopa_rl.envs.minihab.episode import (
+    ARM_NOISE,
+    FURNITURE_START_BOX,
+    HEADING_NOISE,
+    KEEP_OUT,
+    START_CLEARANCE,
+    START_RADIUS,
+    TARGET_DEPTH,
+    sample_furniture_layout,
+    sample_layout,
+)
 from mopa_rl.envs.minihab.experts_arm import ARM_REST
 from mopa_rl.envs.minihab.kinematics import FetchArmIK
 from mopa_rl.envs.minihab.layout import (
     COUNTER,
+    FRIDGE_SLOT,
     MIN_STANDOFF,
     OBSTACLES,
     TABLE,
     in_room,
     stand_pose,
+    wrap_angle,
 )
 from mopa_rl.envs.minihab.objects import sample_objects
 
@@ -31,8 +43,12 @@ def test_layouts_keep_their_guarantees(verb: str, obj: str) -> None:
         mid, inward, _, _ = target.fixture.edge(target.side)
         assert TARGET_DEPTH[0] <= (target.xy - mid) @ inward <= TARGET_DEPTH[1]
         start = lay.robot[:2]
-        assert START_DISTANCE[0] <= np.linalg.norm(start - target.xy) <= START_DISTANCE[1]
-        assert in_room(start, 0.5) and not any(f.contains(start, 0.45) for f in OBSTACLES)
+        assert np.linalg.norm(start - target.xy) <= START_RADIUS
+        assert in_room(start, 0.5) and not any(
+            f.contains(start, START_CLEARANCE - 1e-9) for f in OBSTACLES
+        )
+        _assert_faces(lay.robot, target.xy)
+        assert np.abs(lay.arm_noise).max() <= ARM_NOISE[1] and np.abs(lay.arm_noise).max() > 0
         assert (obj in lay.objects) == (verb == "pick")
         if verb == "place":
             assert np.linalg.norm(lay.goal[:2] - target.xy) < 1e-9 and lay.goal[2] >= TABLE.height
@@ -43,6 +59,45 @@ def test_layouts_keep_their_guarantees(verb: str, obj: str) -> None:
             assert (
                 np.linalg.norm(pose.xyz[:2] - target.xy) >= KEEP_OUT + specs[name].footprint - 1e-9
             )
+
+
+def _assert_faces(robot: np.ndarray, target_xy: np.ndarray) -> None:
+    """MS-HAB's spawn: the base faces the target up to the clipped heading noise."""
+    bearing = np.arctan2(*(target_xy - robot[:2])[::-1])
+    assert abs(wrap_angle(robot[2] - bearing)) <= HEADING_NOISE[1] + 1e-9
+
+
+def test_pick_starts_cover_the_disk_around_the_target() -> None:
+    """Uniform over the free area within the radius: near and far starts both occur."""
+    objects = sample_objects(np.random.default_rng(0))
+    dists = [
+        np.linalg.norm(
+            sample_layout(np.random.default_rng([s, 2]), "pick", "apple", objects).robot[:2]
+            - sample_layout(np.random.default_rng([s, 2]), "pick", "apple", objects).target.xy
+        )
+        for s in range(200)
+    ]
+    assert min(dists) < 0.9 and max(dists) > 1.8
+
+
+@pytest.mark.parametrize(
+    ("verb", "name"), [("open", "drawer"), ("open", "fridge"), ("close", "drawer")]
+)
+def test_furniture_starts_lie_in_the_mshab_box_facing_the_handle(verb: str, name: str) -> None:
+    objects = sample_objects(np.random.default_rng(0))
+    d0, d1, half = FURNITURE_START_BOX[name]
+    for seed in range(40):
+        lay = sample_furniture_layout(np.random.default_rng([seed, 2]), verb, name, objects)
+        if name == "drawer":
+            from mopa_rl.envs.minihab.furniture import DRAWER
+
+            origin = DRAWER.handle_at(0.0)[:2]
+        else:
+            origin = np.array(FRIDGE_SLOT.center)
+        rel = lay.robot[:2] - origin
+        assert d0 <= -rel[1] <= d1 and abs(rel[0]) <= half  # both open toward -y
+        _assert_faces(lay.robot, lay.target.xy)
+        assert np.abs(lay.arm_noise).max() <= ARM_NOISE[1]
 
 
 def test_layout_is_a_function_of_the_generator_seed() -> None:
