@@ -126,7 +126,7 @@ def stream_episodes(
     """
     if num_workers < 0:
         raise ValueError(f"num_workers must be >= 0, got {num_workers}")
-    if num_workers == 0:
+    if num_workers == 0 or not cameras:  # decoding images is what the workers are for
         yield from _serial(scans, cameras, embodiment, held_tolerance)
         return
     if scratch is None:

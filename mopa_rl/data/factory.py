@@ -111,7 +111,7 @@ def make_demo_buffer(
     sources = resolve_sources(paths)
     emb = get_embodiment(embodiment)
     spec = ConvertSpec(
-        tuple(cameras) if cameras else emb.cameras, emb, held_tolerance, stats_reservoir
+        emb.cameras if cameras is None else tuple(cameras), emb, held_tolerance, stats_reservoir
     )
     fingerprints = [fingerprint(p) for p in sources]
     key = cache_key(fingerprints, spec.params())

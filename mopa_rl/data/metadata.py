@@ -95,7 +95,8 @@ class DemoMetadata:
         sources: per source file: fingerprint, skill, number of episodes and frames.
         skills: skill names; ``skill_id`` indexes it.
         instructions: instruction strings; ``instruction_id`` indexes it.
-        cameras: camera names, in order; image_hw: ``(H, W)``.
+        cameras: camera names, in order; image_hw: ``(H, W)`` (``None`` without cameras: state-only
+            demos, or a buffer converted with ``cameras=[]``).
         episodes: the :class:`EpisodeTable`.
         norm_stats: ``{"state": NormStats, "action": NormStats}`` over the converted demonstrations.
         num_frames: number of converted rows.
@@ -108,7 +109,7 @@ class DemoMetadata:
     skills: list[str]
     instructions: list[str]
     cameras: tuple[str, ...]
-    image_hw: tuple[int, int]
+    image_hw: tuple[int, int] | None
     state_dim: int
     action_dim: int
     embodiment: str
@@ -125,7 +126,7 @@ class DemoMetadata:
             "skills": self.skills,
             "instructions": self.instructions,
             "cameras": list(self.cameras),
-            "image_hw": list(self.image_hw),
+            "image_hw": None if self.image_hw is None else list(self.image_hw),
             "state_dim": self.state_dim,
             "action_dim": self.action_dim,
             "embodiment": self.embodiment,
@@ -152,7 +153,7 @@ class DemoMetadata:
             skills=list(data["skills"]),
             instructions=list(data["instructions"]),
             cameras=tuple(data["cameras"]),
-            image_hw=tuple(data["image_hw"]),
+            image_hw=None if data["image_hw"] is None else tuple(data["image_hw"]),
             state_dim=int(data["state_dim"]),
             action_dim=int(data["action_dim"]),
             embodiment=data["embodiment"],

@@ -77,13 +77,16 @@ STATE_DIM: int = sum(f.dim for f in STATE_FIELDS)
 
 
 def row_template(
-    cameras: tuple[str, ...], image_hw: tuple[int, int], state_dim: int, action_dim: int
+    cameras: tuple[str, ...], image_hw: tuple[int, int] | None, state_dim: int, action_dim: int
 ) -> TensorDict:
-    """A single zero row ``batch_size=[]`` with every stored key, dtype and shape."""
-    h, w = image_hw
-    data: dict[NestedKey, torch.Tensor] = {
-        image_key(cam): torch.zeros(3, h, w, dtype=torch.uint8) for cam in cameras
-    }
+    """A single zero row ``batch_size=[]`` with every stored key, dtype and shape (no image keys
+    when ``cameras`` is empty)."""
+    data: dict[NestedKey, torch.Tensor] = {}
+    if cameras:
+        if image_hw is None:
+            raise ValueError(f"cameras {list(cameras)} need an image size, got image_hw=None")
+        h, w = image_hw
+        data = {image_key(cam): torch.zeros(3, h, w, dtype=torch.uint8) for cam in cameras}
     data[STATE_KEY] = torch.zeros(state_dim, dtype=torch.float32)
     data[ACTION_KEY] = torch.zeros(action_dim, dtype=torch.float32)
     for key in (EPISODE_ID_KEY, STEP_INDEX_KEY, SKILL_ID_KEY, INSTRUCTION_ID_KEY):

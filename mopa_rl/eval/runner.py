@@ -65,9 +65,9 @@ class PolicySpec:
 def _load_actor(spec: PolicySpec, device: str) -> Any:
     if spec.kind != "checkpoint":
         return None
-    from mopa_rl.models import MoPAPolicy
+    from mopa_rl.models import load_policy
 
-    policy = MoPAPolicy.load(spec.path, device=device)
+    policy = load_policy(spec.path, device=device)
     ema = Path(spec.path) / "ema.safetensors"
     if spec.ema and ema.is_file():
         from safetensors.torch import load_file

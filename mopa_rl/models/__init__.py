@@ -1,4 +1,5 @@
-"""MoPA model: Qwen3-VL backbone adapter, query banks, structured MoT decoder, policy.
+"""MoPA model: Qwen3-VL backbone adapter, query banks, structured MoT decoder, policy; and the
+state-only baseline (:class:`StateMLPPolicy`), both :class:`FlowPolicy` subclasses.
 
 Entry points: :func:`make_policy` (config -> policy), :func:`load_policy` /
 :meth:`MoPAPolicy.load` (checkpoint directory -> policy), :func:`make_chunk_executor`
@@ -8,17 +9,28 @@ Hydra users call :func:`register_configs` before composing ``configs/model/*.yam
 
 from mopa_rl.models.checkpoint import load_policy, save_policy
 from mopa_rl.models.chunking import make_chunk_executor
-from mopa_rl.models.config import BackboneConfig, DecoderConfig, PolicyConfig, register_configs
+from mopa_rl.models.config import (
+    BackboneConfig,
+    DecoderConfig,
+    MLPConfig,
+    PolicyConfig,
+    register_configs,
+)
 from mopa_rl.models.factory import make_policy
+from mopa_rl.models.flow_policy import FlowPolicy
 from mopa_rl.models.mot import MoTDecoder
 from mopa_rl.models.policy import MoPAPolicy
+from mopa_rl.models.state_mlp import StateMLPPolicy
 
 __all__ = [
     "BackboneConfig",
     "DecoderConfig",
+    "FlowPolicy",
+    "MLPConfig",
     "MoPAPolicy",
     "MoTDecoder",
     "PolicyConfig",
+    "StateMLPPolicy",
     "load_policy",
     "make_chunk_executor",
     "make_policy",

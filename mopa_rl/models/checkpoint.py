@@ -1,9 +1,10 @@
 """Policy checkpoints: a directory of plain files, no pickles.
 
-``config.json`` (policy config + embodiment), ``backbone_config.json`` (the Qwen3-VL config),
-``tokenizer/`` (tokenizer files) and ``model.safetensors`` (every weight and buffer, the
-normalization statistics included). Loading needs neither the network nor the original
-pretrained directory.
+``config.json`` (policy config + embodiment), ``model.safetensors`` (every weight and buffer, the
+normalization statistics included) and, for MoPA, ``backbone_config.json`` (the Qwen3-VL config)
+and ``tokenizer/`` (tokenizer files). Loading needs neither the network nor the original
+pretrained directory; the config's ``architecture`` says which class to rebuild (checkpoints
+written before it existed are MoPA's).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from mopa_rl.models.backbone import build_backbone, configure_training
 from mopa_rl.models.config import to_policy_config
 
 if TYPE_CHECKING:
-    from mopa_rl.models.policy import MoPAPolicy
+    from mopa_rl.models.flow_policy import FlowPolicy
 
 __all__ = ["load_policy", "save_policy"]
 
@@ -29,9 +30,9 @@ FORMAT_VERSION = 1
 
 
 def save_policy(
-    policy: MoPAPolicy, path: str | Path, state_dict: dict[str, torch.Tensor] | None = None
+    policy: FlowPolicy, path: str | Path, state_dict: dict[str, torch.Tensor] | None = None
 ) -> None:
-    """Write ``policy`` (a :class:`~mopa_rl.models.policy.MoPAPolicy`) into directory ``path``.
+    """Write ``policy`` (a :class:`~mopa_rl.models.flow_policy.FlowPolicy`) into directory ``path``.
 
     ``state_dict`` replaces ``policy.state_dict()`` (e.g. the full weights gathered from an
     FSDP-sharded policy).
@@ -44,16 +45,18 @@ def save_policy(
         "embodiment": policy.embodiment.to_dict(),
     }
     (path / "config.json").write_text(json.dumps(meta, indent=1))
-    policy.perception.backbone.config.to_json_file(path / "backbone_config.json")
-    policy.perception.prompt.tokenizer.save_pretrained(path / "tokenizer")
+    if policy.cfg.architecture == "mopa":
+        policy.perception.backbone.config.to_json_file(path / "backbone_config.json")
+        policy.perception.prompt.tokenizer.save_pretrained(path / "tokenizer")
     weights = policy.state_dict() if state_dict is None else state_dict
     state = {k: v.detach().contiguous().cpu() for k, v in weights.items()}
     save_file(state, path / "model.safetensors", metadata={"format": str(FORMAT_VERSION)})
 
 
-def load_policy(path: str | Path, device: torch.device | str | None = None) -> MoPAPolicy:
+def load_policy(path: str | Path, device: torch.device | str | None = None) -> FlowPolicy:
     """Rebuild the policy saved in ``path`` and load its weights (strict)."""
     from mopa_rl.models.factory import assemble_policy
+    from mopa_rl.models.state_mlp import StateMLPPolicy
 
     path = Path(path)
     meta_file = path / "config.json"
@@ -64,10 +67,13 @@ def load_policy(path: str | Path, device: torch.device | str | None = None) -> M
         raise ValueError(f"{meta_file}: format {meta.get('format')!r}, expected {FORMAT_VERSION}")
     cfg = to_policy_config(meta["policy"])
     embodiment = Embodiment.from_dict(meta["embodiment"])
-    tokenizer = AutoTokenizer.from_pretrained(path / "tokenizer")
-    config = Qwen3VLConfig.from_json_file(path / "backbone_config.json")
-    backbone = build_backbone(config, cfg.backbone)
-    configure_training(backbone, cfg.backbone)
-    policy = assemble_policy(cfg, backbone, tokenizer, embodiment)
+    if cfg.architecture == "state_mlp":
+        policy: FlowPolicy = StateMLPPolicy(cfg, embodiment)
+    else:
+        tokenizer = AutoTokenizer.from_pretrained(path / "tokenizer")
+        config = Qwen3VLConfig.from_json_file(path / "backbone_config.json")
+        backbone = build_backbone(config, cfg.backbone)
+        configure_training(backbone, cfg.backbone)
+        policy = assemble_policy(cfg, backbone, tokenizer, embodiment)
     policy.load_state_dict(load_file(path / "model.safetensors"), strict=True)
     return policy.to(device) if device is not None else policy

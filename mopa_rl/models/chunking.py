@@ -12,12 +12,12 @@ from __future__ import annotations
 from torchrl.modules import MultiStepActorWrapper
 
 from mopa_rl.keys import ACTION_CHUNK_KEY, ACTION_KEY
-from mopa_rl.models.policy import MoPAPolicy
+from mopa_rl.models.flow_policy import FlowPolicy
 
 __all__ = ["make_chunk_executor"]
 
 
-def make_chunk_executor(policy: MoPAPolicy, n_exec: int | None = None) -> MultiStepActorWrapper:
+def make_chunk_executor(policy: FlowPolicy, n_exec: int | None = None) -> MultiStepActorWrapper:
     """Wrap ``policy`` so each env step consumes one action of its current chunk.
 
     Args:

@@ -12,10 +12,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = [
+    "ARCHITECTURES",
     "BACKBONE_PRESETS",
     "VARIANTS",
     "BackboneConfig",
     "DecoderConfig",
+    "MLPConfig",
     "PolicyConfig",
     "register_configs",
     "to_policy_config",
@@ -35,6 +37,10 @@ VARIANTS = (
     "no_joint_attention",
     "no_corresponding_access",
 )
+#: ``mopa``: the paper's model. ``state_mlp``: a baseline that reads the proprioceptive state only
+#: (no images, no language) through an MLP vector field, trained and sampled the same way; it
+#: bounds what the state alone gives.
+ARCHITECTURES = ("mopa", "state_mlp")
 _DTYPES = ("float32", "bfloat16", "float16")
 _NORM_MODES = ("meanstd", "quantile", "identity")
 
@@ -117,11 +123,32 @@ class DecoderConfig:
 
 
 @dataclass
+class MLPConfig:
+    """The ``state_mlp`` baseline's vector field: ``depth`` hidden layers of ``width``."""
+
+    width: int = 512
+    depth: int = 3
+    #: size of the sinusoidal flow-time embedding fed in beside the state and the chunk.
+    time_dim: int = 64
+
+    def __post_init__(self) -> None:
+        for name in ("width", "depth", "time_dim"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"mlp.{name} must be >= 1, got {getattr(self, name)}")
+        if self.time_dim % 2:
+            raise ValueError(f"mlp.time_dim must be even (sin and cos halves), got {self.time_dim}")
+
+
+@dataclass
 class PolicyConfig:
     """Everything :func:`mopa_rl.models.make_policy` needs."""
 
+    #: ``mopa`` or ``state_mlp`` (:data:`ARCHITECTURES`); ``backbone``/``decoder``/``variant`` are
+    #: MoPA's, ``mlp`` the baseline's.
+    architecture: str = "mopa"
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    mlp: MLPConfig = field(default_factory=MLPConfig)
     #: registry name of the embodiment (``mopa_rl.embodiment``): action split and cameras.
     embodiment: str = "fetch"
     #: cameras the policy reads, in prompt order; ``None`` takes the embodiment's cameras.
@@ -145,6 +172,10 @@ class PolicyConfig:
     action_norm_min_scale: float = 0.05
 
     def __post_init__(self) -> None:
+        if self.architecture not in ARCHITECTURES:
+            raise ValueError(
+                f"architecture must be one of {ARCHITECTURES}, got {self.architecture!r}"
+            )
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         for name in ("state_norm", "action_norm"):

@@ -1,4 +1,5 @@
-"""``make_policy``: config -> :class:`~mopa_rl.models.policy.MoPAPolicy`."""
+"""``make_policy``: config -> a policy (:class:`~mopa_rl.models.policy.MoPAPolicy`, or the
+:class:`~mopa_rl.models.state_mlp.StateMLPPolicy` baseline), chosen by ``cfg.architecture``."""
 
 from __future__ import annotations
 
@@ -12,8 +13,10 @@ from mopa_rl.embodiment import Embodiment, get_embodiment
 from mopa_rl.models.action_head import Perception2Action
 from mopa_rl.models.backbone import load_backbone
 from mopa_rl.models.config import PolicyConfig, to_policy_config
+from mopa_rl.models.flow_policy import FlowPolicy
 from mopa_rl.models.policy import MoPAPolicy
 from mopa_rl.models.queries import DualPerceptualStreams
+from mopa_rl.models.state_mlp import StateMLPPolicy
 from mopa_rl.normalization import NormStats
 
 __all__ = ["assemble_policy", "make_policy"]
@@ -25,17 +28,20 @@ def make_policy(
     cfg: PolicyConfig | Mapping[str, Any] | Any,
     norm_stats: Mapping[str, NormStats] | None = None,
     embodiment: Embodiment | str | None = None,
-) -> MoPAPolicy:
+) -> FlowPolicy:
     """Build the policy for ``cfg`` (a :class:`PolicyConfig`, a mapping or a Hydra node).
 
     Args:
-        cfg: policy config; the backbone preset decides how the backbone is made.
+        cfg: policy config; ``cfg.architecture`` picks the model, and for MoPA the backbone preset
+            decides how the backbone is made.
         norm_stats: ``{"state": NormStats, "action": NormStats}`` from the data pipeline;
             identity when omitted (e.g. before statistics exist).
         embodiment: overrides ``cfg.embodiment`` (an instance, or a registry name).
     """
     cfg = to_policy_config(cfg)
     emb = get_embodiment(embodiment if embodiment is not None else cfg.embodiment)
+    if cfg.architecture == "state_mlp":
+        return StateMLPPolicy(cfg, emb, norm_stats)
     backbone, tokenizer = load_backbone(cfg.backbone)
     return assemble_policy(cfg, backbone, tokenizer, emb, norm_stats)
 

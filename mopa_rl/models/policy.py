@@ -6,6 +6,8 @@ writes ``("vla_action", "chunk")`` ``(B, H, A)`` and ``"action"`` (its first ste
 units. It owns the state and action normalizers (buffers, saved with the weights); the flow lives
 in normalized action space.
 
+Normalizers, sampling and persistence are :class:`~mopa_rl.models.flow_policy.FlowPolicy`'s.
+
 Why not ``torchrl.modules.vla.VLAWrapperBase``: it reads one primary and one wrist image key and
 writes only the chunk; MoPA reads the embodiment's camera list and must also write ``"action"``.
 """
@@ -13,30 +15,26 @@ writes only the chunk; MoPA reads the embodiment's camera list and must also wri
 from __future__ import annotations
 
 from collections.abc import Mapping
-from functools import partial
-from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
 from mopa_rl.embodiment import Embodiment
-from mopa_rl.keys import ACTION_CHUNK_KEY, ACTION_KEY, INSTRUCTION_KEY, STATE_KEY, image_key
+from mopa_rl.keys import INSTRUCTION_KEY, STATE_KEY, image_key
 from mopa_rl.models.action_head import Perception2Action
 from mopa_rl.models.config import PolicyConfig
+from mopa_rl.models.flow_policy import NORM_STATE_KEY, FlowPolicy
 from mopa_rl.models.queries import DualPerceptualStreams
-from mopa_rl.models.sampler import euler_sample
-from mopa_rl.normalization import Normalizer, NormStats
+from mopa_rl.normalization import NormStats
 
 __all__ = ["MoPAPolicy"]
 
 MANIP_STATES_KEY = "manip_query_states"
 MOBILE_STATES_KEY = "mobile_query_states"
 QUERY_PAD_KEY = "query_pad_mask"
-NORM_STATE_KEY = "state"
 
 
-class MoPAPolicy(TensorDictModuleBase):
+class MoPAPolicy(FlowPolicy):
     """Dual Perceptual Streams + Perception2Action + coupled flow sampling.
 
     Build it with :func:`mopa_rl.models.make_policy`; reload with :meth:`load`.
@@ -57,9 +55,7 @@ class MoPAPolicy(TensorDictModuleBase):
         embodiment: Embodiment,
         norm_stats: Mapping[str, NormStats] | None = None,
     ) -> None:
-        super().__init__()
-        self.cfg = cfg
-        self.embodiment = embodiment
+        super().__init__(cfg, embodiment, norm_stats)
         self.cameras = tuple(cfg.cameras or embodiment.cameras)
         if not self.cameras:
             raise ValueError(
@@ -67,27 +63,7 @@ class MoPAPolicy(TensorDictModuleBase):
             )
         self.perception = perception
         self.action_head = action_head
-        stats = _check_stats(norm_stats, cfg.state_dim, embodiment.action_dim)
-        self.state_normalizer = Normalizer(stats["state"], cfg.state_norm, cfg.state_norm_min_scale)
-        self.action_normalizer = Normalizer(
-            stats["action"], cfg.action_norm, cfg.action_norm_min_scale
-        )
         self.in_keys = [image_key(c) for c in self.cameras] + [STATE_KEY, INSTRUCTION_KEY]
-        self.out_keys = [ACTION_CHUNK_KEY, ACTION_KEY]
-        self.generator: torch.Generator | None = None
-
-    # -- sizes --------------------------------------------------------------------------------
-    @property
-    def chunk_size(self) -> int:
-        return self.cfg.chunk_size
-
-    @property
-    def device(self) -> torch.device:
-        return self.action_normalizer.shift.device
-
-    def set_seed(self, seed: int) -> None:
-        """Draw the sampler's noise from a generator seeded with ``seed`` (reproducible chunks)."""
-        self.generator = torch.Generator(device=self.device).manual_seed(seed)
 
     # -- inputs -------------------------------------------------------------------------------
     def _images(self, td: TensorDictBase) -> list[torch.Tensor]:
@@ -108,16 +84,6 @@ class MoPAPolicy(TensorDictModuleBase):
                 )
             out.append(img)
         return out
-
-    def _state(self, td: TensorDictBase) -> torch.Tensor:
-        state = td.get(STATE_KEY, None)
-        if state is None:
-            raise KeyError(f"missing {STATE_KEY}: expected (B, {self.cfg.state_dim}) float")
-        if state.ndim != 2 or state.shape[-1] != self.cfg.state_dim:
-            raise ValueError(
-                f"{STATE_KEY}: expected (B, {self.cfg.state_dim}), got {tuple(state.shape)}"
-            )
-        return state.to(self.device, torch.float32)
 
     def _instructions(self, td: TensorDictBase, batch: int) -> list[str]:
         value = td.get(INSTRUCTION_KEY, None)
@@ -140,10 +106,7 @@ class MoPAPolicy(TensorDictModuleBase):
             ``(B, q, D)``, the normalized ``"state"`` ``(B, d_s)`` and, for ``direct_vlm``,
             ``"query_pad_mask"`` ``(B, q)`` (True = padding).
         """
-        if tensordict.batch_dims != 1:
-            raise ValueError(
-                f"expected a tensordict with batch dims [B], got {tensordict.batch_size}"
-            )
+        self._check_batch(tensordict)
         images = self._images(tensordict)
         state = self._state(tensordict)
         b = state.shape[0]
@@ -170,71 +133,3 @@ class MoPAPolicy(TensorDictModuleBase):
             tau,
             cond.get(QUERY_PAD_KEY, None),
         )
-
-    def sample_noise(
-        self, batch: int, generator: torch.Generator | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Independent standard-normal starting chunks ``(B, H, d_man)``, ``(B, H, d_mob)``."""
-        gen = generator if generator is not None else self.generator
-        h, dev = self.chunk_size, self.device
-        if gen is not None and gen.device != dev:
-            raise ValueError(
-                f"noise generator is on {gen.device} but the policy is on {dev} "
-                "(call set_seed after moving the policy, or pass a generator on its device)"
-            )
-        man = torch.randn(batch, h, self.embodiment.d_man, generator=gen, device=dev)
-        mob = torch.randn(batch, h, self.embodiment.d_mob, generator=gen, device=dev)
-        return man, mob
-
-    def sample_chunk(
-        self, tensordict: TensorDictBase, generator: torch.Generator | None = None
-    ) -> torch.Tensor:
-        """Whole-body chunk ``(B, H, A)`` in raw action units; one backbone pass, N decoder passes."""
-        cond = self.encode(tensordict)
-        noise = self.sample_noise(cond.batch_size[0], generator)
-        velocity = partial(self.velocity, cond)
-        a_man, a_mob = euler_sample(velocity, *noise, self.cfg.num_inference_steps)
-        return self.action_normalizer.unnormalize(self.embodiment.merge(a_man, a_mob))
-
-    def forward(
-        self, tensordict: TensorDictBase, generator: torch.Generator | None = None
-    ) -> TensorDictBase:
-        """Write ``("vla_action", "chunk")`` ``(B, H, A)`` and ``"action"`` ``(B, A)``.
-
-        An unbatched tensordict (batch ``[]``) is treated as a batch of one.
-        """
-        work = tensordict.unsqueeze(0) if tensordict.batch_dims == 0 else tensordict
-        chunk = self.sample_chunk(work, generator)
-        if tensordict.batch_dims == 0:
-            chunk = chunk.squeeze(0)
-        tensordict.set(ACTION_CHUNK_KEY, chunk)
-        tensordict.set(ACTION_KEY, chunk[..., 0, :])
-        return tensordict
-
-    # -- persistence --------------------------------------------------------------------------
-    def save(self, path: str | Path) -> None:
-        """Write weights (safetensors), config (json) and tokenizer files to directory ``path``."""
-        from mopa_rl.models.checkpoint import save_policy
-
-        save_policy(self, path)
-
-    @classmethod
-    def load(cls, path: str | Path, device: torch.device | str | None = None) -> MoPAPolicy:
-        """Rebuild a policy saved with :meth:`save` (no network, no pretrained directory)."""
-        from mopa_rl.models.checkpoint import load_policy
-
-        return load_policy(path, device)
-
-
-def _check_stats(
-    stats: Mapping[str, NormStats] | None, state_dim: int, action_dim: int
-) -> dict[str, NormStats]:
-    stats = dict(stats or {})
-    want = {"state": state_dim, "action": action_dim}
-    for name, dim in want.items():
-        if name not in stats:  # explicit CPU tensors: stays valid under a meta/cuda device context
-            ones = torch.ones(dim, device="cpu")
-            stats[name] = NormStats(torch.zeros(dim, device="cpu"), ones, -ones, ones)
-        if stats[name].dim != dim:
-            raise ValueError(f"norm_stats[{name!r}] has dim {stats[name].dim}, expected {dim}")
-    return stats

@@ -24,7 +24,7 @@ from torchrl.objectives import LossModule
 from mopa_rl.keys import ACTION_CHUNK_KEY, ACTION_IS_PAD_KEY
 
 if TYPE_CHECKING:
-    from mopa_rl.models import MoPAPolicy
+    from mopa_rl.models import FlowPolicy
 
 __all__ = ["CoupledFlowMatchingLoss"]
 
@@ -32,7 +32,7 @@ _TAU_SAMPLING = ("uniform", "beta")
 
 
 class CoupledFlowMatchingLoss(LossModule):
-    """Branch-normalized flow-matching loss for a :class:`~mopa_rl.models.MoPAPolicy`.
+    """Branch-normalized flow-matching loss for a :class:`~mopa_rl.models.FlowPolicy` (MoPA or a baseline).
 
     Args:
         policy: the policy (``encode``, ``velocity``, ``action_normalizer``, ``embodiment``).
@@ -66,7 +66,7 @@ class CoupledFlowMatchingLoss(LossModule):
 
     def __init__(
         self,
-        policy: MoPAPolicy,
+        policy: FlowPolicy,
         *,
         lambda_man: float = 1.0,
         lambda_mob: float = 1.0,

@@ -12,7 +12,8 @@ from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from mopa_rl.data import DemoReplayBuffer, make_demo_buffer
-from mopa_rl.models import MoPAPolicy, make_policy
+from mopa_rl.models import FlowPolicy, make_policy
+from mopa_rl.models.config import PolicyConfig
 from mopa_rl.objectives import CoupledFlowMatchingLoss
 
 from .config import OptimConfig, TrainConfig, TrainDataConfig
@@ -36,10 +37,20 @@ def demo_paths(cfg: TrainDataConfig) -> list[str]:
 
 
 def make_train_buffer(
-    cfg: TrainDataConfig, ctx: DistContext, *, progress: bool = True
+    cfg: TrainDataConfig,
+    ctx: DistContext,
+    *,
+    progress: bool = True,
+    model: PolicyConfig | None = None,
 ) -> DemoReplayBuffer:
-    """The demo buffer; each rank draws its own stream (seed + rank)."""
+    """The demo buffer; each rank draws its own stream (seed + rank).
+
+    With ``model`` and ``data.cameras`` unset, the buffer stores the cameras the model reads:
+    none for the state-only baseline, so it neither converts nor samples pixels.
+    """
     kwargs = {k: v for k, v in asdict(cfg).items() if k not in ("dir", "paths")}
+    if kwargs["cameras"] is None and model is not None and model.architecture == "state_mlp":
+        kwargs["cameras"] = []
     kwargs.update(
         paths=demo_paths(cfg), seed=cfg.seed + ctx.rank, progress=progress and ctx.is_main
     )
@@ -53,7 +64,7 @@ def make_train_buffer(
     return buffer
 
 
-def make_train_policy(cfg: TrainConfig, buffer: DemoReplayBuffer, ctx: DistContext) -> MoPAPolicy:
+def make_train_policy(cfg: TrainConfig, buffer: DemoReplayBuffer, ctx: DistContext) -> FlowPolicy:
     """The policy, with the buffer's normalization statistics, on this rank's device."""
     policy = make_policy(cfg.model, norm_stats=buffer.norm_stats)
     state_dim = buffer.meta.state_dim
@@ -64,7 +75,7 @@ def make_train_policy(cfg: TrainConfig, buffer: DemoReplayBuffer, ctx: DistConte
     return policy.to(ctx.device)
 
 
-def make_loss(policy: MoPAPolicy, seed: int, device: torch.device) -> CoupledFlowMatchingLoss:
+def make_loss(policy: FlowPolicy, seed: int, device: torch.device) -> CoupledFlowMatchingLoss:
     """The coupled flow-matching loss with its own generator (saved in checkpoints)."""
     gen = torch.Generator(device=device).manual_seed(seed)
     return CoupledFlowMatchingLoss(policy, generator=gen)

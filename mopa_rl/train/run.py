@@ -48,7 +48,7 @@ class TrainingRun:
 
     def __init__(self, cfg: TrainConfig, ctx: DistContext, run_dir: Path) -> None:
         self.cfg, self.ctx, self.run_dir = cfg, ctx, run_dir
-        self.buffer = make_train_buffer(cfg.data, ctx, progress=cfg.train.progress)
+        self.buffer = make_train_buffer(cfg.data, ctx, progress=cfg.train.progress, model=cfg.model)
         self.policy = make_train_policy(cfg, self.buffer, ctx)
         self.fsdp = ctx.distributed and cfg.train.distributed == "fsdp"
         if self.fsdp:

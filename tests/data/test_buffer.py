@@ -369,3 +369,25 @@ def test_sampler_log_stays_short(suite: dict) -> None:
     for _ in range(50):
         buf.sample()
     assert len(buf.sampler._log) <= 2  # one state per batch in flight, not one per batch drawn
+
+
+def test_a_buffer_without_cameras_holds_no_pixels(tmp_path: Path, make_file) -> None:
+    """State-only demos (no sensor_data), or cameras=[] on RGB demos: rows without image keys,
+    the same states and chunks as with cameras."""
+    eps = make_file(tmp_path / "state" / "pick.h5", [5, 3], seed=4, cameras=())
+    buf = make_demo_buffer(tmp_path / "state", cameras=[], cache_dir=tmp_path / "c", progress=False)
+    assert buf.meta.cameras == () and buf.meta.image_hw is None
+    rows = buf.storage.get(torch.arange(len(buf)))
+    assert ("observation", "image") not in rows.keys(True)
+    np.testing.assert_allclose(rows[STATE_KEY][:5].numpy(), raw_state(eps[0]["obs"])[:5], atol=1e-6)
+    with pytest.raises(DemoFormatError, match="fetch_head"):  # default cameras: the file has none
+        make_demo_buffer(tmp_path / "state", cache_dir=tmp_path / "c2", progress=False)
+    make_file(tmp_path / "rgb" / "pick.h5", [5, 3], seed=4)
+    with_cams = make_demo_buffer(tmp_path / "rgb", cache_dir=tmp_path / "c3", progress=False)
+    without = make_demo_buffer(
+        tmp_path / "rgb", cameras=[], cache_dir=tmp_path / "c4", progress=False
+    )
+    a, b = with_cams.storage.get(torch.arange(8)), without.storage.get(torch.arange(8))
+    assert torch.equal(a[STATE_KEY], b[STATE_KEY]) and torch.equal(a[ACTION_KEY], b[ACTION_KEY])
+    assert ("observation", "image") not in b.keys(True)
+    assert without.sample()[ACTION_CHUNK_KEY].shape == (64, 4, 11)
