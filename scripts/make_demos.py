@@ -2,24 +2,32 @@
 
     python scripts/make_demos.py suite=MiniHAB-SetTable episodes_per_skill=N seed=S out=DIR workers=W
     python scripts/make_demos.py skill=MiniHAB-PickApple-v0 episodes_per_skill=10 out=DIR
+    python scripts/make_demos.py ... obs_mode=state                       # no cameras: fast
+    python scripts/make_demos.py ... noise.arm=0.1 noise.base=0.1 noise.episodes=0.5   # DART
 
 Writes ``DIR/<skill>.h5`` + ``DIR/<skill>.json`` per skill (successful episodes only) and
 ``DIR/summary.json`` (per skill: attempted, successful, the seeds). Seeds ``S, S + 1, ...`` come
 from the demonstration split (:mod:`mopa_rl.splits`). A killed run leaves no corrupt file; running
 the same command again continues where it stopped (see :mod:`mopa_rl.envs.minihab.demo_generation`).
+
+``noise.*`` injects DART noise (:mod:`mopa_rl.envs.minihab.noise`): the executed action is the
+demonstrator's plus Gaussian noise (std per group: arm, gripper, torso, base), the recorded label
+its clean action; the executed actions are kept as ``traj_<i>/executed_actions``.
 """
 
 from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
+
+from mopa_rl.envs.minihab.noise import DemoNoise
 
 
 @dataclass
@@ -37,7 +45,7 @@ class MakeDemosConfig:
     workers: int = 1
     """Worker processes (1 runs inline)."""
     obs_mode: str = "rgb"
-    """rgb | rgbd (cameras are always recorded)."""
+    """rgb | rgbd | state (state: no cameras recorded, for state-only policies; much faster)."""
     render_backend: str = "auto"
     """auto | cpu | gpu."""
     image_size: int | None = None
@@ -48,6 +56,8 @@ class MakeDemosConfig:
     """Give up a skill after this many attempts per wanted episode (plus 10)."""
     progress: bool = True
     """Show progress bars."""
+    noise: DemoNoise = field(default_factory=DemoNoise)
+    """DART noise on the executed actions (all stds 0: clean demos)."""
 
 
 ConfigStore.instance().store(name="make_demos_schema", node=MakeDemosConfig)
@@ -60,10 +70,8 @@ def _job(cfg: MakeDemosConfig) -> Any:
 
     if cfg.skill is not None and cfg.skill not in SKILLS:
         raise KeyError(f"skill={cfg.skill!r} is not a MiniHAB env id; known: {sorted(SKILLS)}")
-    if cfg.obs_mode not in ("rgb", "rgbd"):
-        raise ValueError(
-            f"obs_mode must be rgb or rgbd (demos record the cameras), got {cfg.obs_mode!r}"
-        )
+    if cfg.obs_mode not in ("rgb", "rgbd", "state"):
+        raise ValueError(f"obs_mode must be rgb, rgbd or state, got {cfg.obs_mode!r}")
     if cfg.episodes_per_skill < 1 or cfg.workers < 1 or cfg.commit_every < 1:
         raise ValueError(
             "episodes_per_skill, workers and commit_every must be >= 1, got "
@@ -82,6 +90,7 @@ def _job(cfg: MakeDemosConfig) -> Any:
         commit_every=cfg.commit_every,
         max_attempts_factor=cfg.max_attempts_factor,
         progress=cfg.progress,
+        noise=cfg.noise if cfg.noise.enabled else None,
     )
 
 
@@ -98,10 +107,11 @@ def main(cfg: Any) -> None:
     t0 = time.perf_counter()
     summary = generate_demos(job)
     minutes = (time.perf_counter() - t0) / 60
-    short = [s for s in job.skills if summary[s]["successful"] < job.episodes_per_skill]
+    short = [s for s in job.skills if summary[s]["kept"] < job.episodes_per_skill]
     for skill in job.skills:
         s = summary[skill]
-        print(f"[make_demos] {skill}: {s['successful']}/{s['attempted']} successful")
+        kept = f", {s['noisy_failed_kept']} failed noisy episode(s) kept" if job.noise else ""
+        print(f"[make_demos] {skill}: {s['successful']}/{s['attempted']} successful{kept}")
     print(f"[make_demos] done in {minutes:.1f} min; summary: {job.out / 'summary.json'}")
     if short:
         print(f"[make_demos] fewer episodes than wanted for {short} (max_attempts_factor reached)")

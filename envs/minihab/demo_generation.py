@@ -1,9 +1,10 @@
 """Generate MiniHAB demonstrations with the privileged experts, in worker processes, resumably.
 
 Per skill, seeds ``seed, seed + 1, ...`` (offsets into :data:`mopa_rl.splits.DEMO_SEEDS`) are tried
-in order until ``episodes_per_skill`` episodes succeed; only successful ones are kept, written in seed
-order (so the files do not depend on the number of workers) through
-:class:`mopa_rl.data.MSHABTrajectoryWriter` to ``out/<skill>.h5`` + ``.json``.
+in order until ``episodes_per_skill`` episodes are kept: the successful ones, plus (DART noise with
+``keep_failed``) noised episodes that failed. They are written in seed order (so the files do not
+depend on the number of workers) through :class:`mopa_rl.data.MSHABTrajectoryWriter` to
+``out/<skill>.h5`` + ``.json``; each episode's json record says whether it was ``noisy``.
 
 Crash safety: the writer commits every ``commit_every`` successful episodes (a kill loses at most
 those); right after each commit ``out/<skill>.progress.json`` records the failed seeds, written
@@ -18,13 +19,14 @@ import multiprocessing
 import os
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from mopa_rl.data.mshab_writer import MSHABTrajectoryWriter
 from mopa_rl.splits import demo_seeds
 
+from .noise import DemoNoise
 from .recording import EpisodeRecord, env_info, make_recording_env, record_episode
 from .suites import SKILLS
 
@@ -46,17 +48,22 @@ class DemoJob:
     commit_every: int = 10
     max_attempts_factor: float = 2.0
     progress: bool = True
+    noise: DemoNoise | None = None
 
 
 # -- worker side (module level: spawned workers import this module) ------------------------------
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(obs_mode: str, render_backend: str, image_size: int | None) -> None:
+def _init_worker(
+    obs_mode: str, render_backend: str, image_size: int | None, noise: DemoNoise | None = None
+) -> None:
     import torch
 
     torch.set_num_threads(1)  # one simulation per core; extra threads only contend
-    _WORKER.update(settings=(obs_mode, render_backend, image_size), skill=None, env=None)
+    _WORKER.update(
+        settings=(obs_mode, render_backend, image_size), skill=None, env=None, noise=noise
+    )
 
 
 def _worker_episode(skill: str, seed: int) -> EpisodeRecord:
@@ -67,14 +74,14 @@ def _worker_episode(skill: str, seed: int) -> EpisodeRecord:
             _WORKER["env"].close()
         env = make_recording_env(skill, *_WORKER["settings"])
         _WORKER.update(skill=skill, env=env, expert=make_expert(env))
-    return record_episode(_WORKER["env"], _WORKER["expert"], seed)
+    return record_episode(_WORKER["env"], _WORKER["expert"], seed, _WORKER["noise"])
 
 
 class _Runner:
     """Runs episodes in ``workers`` spawned processes, or inline for one worker."""
 
     def __init__(self, job: DemoJob) -> None:
-        args = (job.obs_mode, job.render_backend, job.image_size)
+        args = (job.obs_mode, job.render_backend, job.image_size, job.noise)
         self.pool = None
         if job.workers > 1:
             self.pool = ProcessPoolExecutor(
@@ -116,20 +123,33 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 @dataclass
 class _SkillState:
+    """Seeds by outcome: ``successful`` and ``kept_failed`` are in the file, ``failed`` not."""
+
     skill: str
     successful: list[int]
     failed: list[int]
+    kept_failed: list[int]
+    noisy: list[int]
 
     @property
     def attempted(self) -> set[int]:
-        return set(self.successful) | set(self.failed)
+        return set(self.successful) | set(self.failed) | set(self.kept_failed)
+
+    @property
+    def kept(self) -> int:
+        return len(self.successful) + len(self.kept_failed)
 
     def summary(self) -> dict[str, Any]:
         return {
-            "attempted": len(self.successful) + len(self.failed),
+            "attempted": len(self.attempted),
             "successful": len(self.successful),
+            "kept": self.kept,
             "seeds": sorted(self.successful),
             "failed_seeds": sorted(self.failed),
+            "kept_failed_seeds": sorted(self.kept_failed),
+            "noisy_episodes": len(self.noisy),
+            "noisy_failed_kept": len(self.kept_failed),
+            "noisy_failed_dropped": len(set(self.failed) & set(self.noisy)),
         }
 
 
@@ -145,17 +165,26 @@ def _run_skill(job: DemoJob, runner: _Runner, skill: str) -> _SkillState:
     progress_path = job.out / f"{skill}.progress.json"
     # commit_every is handled here (commit, then record the failures): never by the writer itself.
     with MSHABTrajectoryWriter(job.out / f"{skill}.h5", info, commit_every=2**62) as writer:
+        progress = _read_json(progress_path)
+        written = writer.episodes
         state = _SkillState(
             skill,
-            successful=[int(e["episode_seed"]) for e in writer.episodes],
-            failed=[int(s) for s in _read_json(progress_path).get("failed_seeds", [])],
+            successful=[int(e["episode_seed"]) for e in written if e.get("success", True)],
+            failed=[int(s) for s in progress.get("failed_seeds", [])],
+            kept_failed=[int(e["episode_seed"]) for e in written if not e.get("success", True)],
+            noisy=[int(s) for s in progress.get("noisy_seeds", [])],
         )
-        need = job.episodes_per_skill - len(state.successful)
+        need = job.episodes_per_skill - state.kept
         if need > 0:
             _collect(job, runner, writer, state, progress_path, need)
         writer.commit()
-        _write_json(progress_path, state.summary())
+        _write_json(progress_path, _progress(state))
     return state
+
+
+def _progress(state: _SkillState) -> dict[str, Any]:
+    """What a rerun needs besides the file itself: the seeds that were tried and not written."""
+    return {**state.summary(), "noisy_seeds": sorted(state.noisy)}
 
 
 def _collect(
@@ -175,9 +204,10 @@ def _collect(
     order: list[int] = []  # submitted seeds not yet written, ascending
     running: dict[Future, int] = {}
     finished: dict[int, EpisodeRecord] = {}
+    keep_failed = job.noise is not None and job.noise.keep_failed
     bar = tqdm(
         total=job.episodes_per_skill,
-        initial=len(state.successful),
+        initial=state.kept,
         desc=state.skill,
         unit="ep",
         disable=not job.progress,
@@ -200,19 +230,22 @@ def _collect(
                     finished[running.pop(future)] = future.result()
                 continue
             record = finished.pop(order.pop(0))
-            if record.success:
+            if record.noisy:
+                state.noisy.append(record.seed)
+            if record.success or (record.noisy and keep_failed):
                 writer.add_episode(
                     **record.writer_kwargs,
                     episode_seed=record.seed,
                     instruction=SKILLS[state.skill].instruction,
                     expert="MiniHABExpert",
+                    noisy=record.noisy,
                 )
-                state.successful.append(record.seed)
+                (state.successful if record.success else state.kept_failed).append(record.seed)
                 written += 1
                 bar.update(1)
                 if written % job.commit_every == 0:
                     writer.commit()
-                    _write_json(progress_path, state.summary())
+                    _write_json(progress_path, _progress(state))
             else:
                 state.failed.append(record.seed)
             bar.set_postfix(attempted=len(state.attempted), failed=len(state.failed))
@@ -232,6 +265,8 @@ def generate_demos(job: DemoJob) -> dict[str, Any]:
         for skill in job.skills:
             state = _run_skill(job, runner, skill)
             summary[skill] = {**state.summary(), "wanted": job.episodes_per_skill}
+            if job.noise is not None:
+                summary[skill]["noise"] = asdict(job.noise)
             _write_json(summary_path, summary)
     finally:
         runner.close()

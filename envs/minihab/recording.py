@@ -6,7 +6,9 @@
 obj_pose_wrt_base, goal_pos_wrt_base, is_grasped}``, ``sensor_param/<cam>/{extrinsic_cv,
 cam2world_gl, intrinsic_cv}`` and ``sensor_data/<cam>/rgb`` (``uint8 (T+1, H, W, 3)``, plus
 ``depth`` ``int16 (T+1, H, W, 1)`` in rgbd mode), the native ``actions (T, 13)`` and the
-``terminated/truncated/success/fail (T,)`` flags.
+``terminated/truncated/success/fail (T,)`` flags. With :class:`~.noise.DemoNoise` (DART) the
+executed action is the demonstrator's plus noise, ``actions`` stay the demonstrator's clean labels
+and the executed ones are kept under ``executed_actions (T, 13)``.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from mopa_rl import keys
 from mopa_rl.embodiment import FETCH
 
 from ..maniskill_env import OBS_MODES, ManiSkillEnv
+from .noise import DemoNoise
 from .suites import MAX_EPISODE_STEPS, SKILLS
 
 __all__ = ["EpisodeRecord", "env_info", "make_recording_env", "record_episode"]
@@ -37,6 +40,7 @@ class EpisodeRecord:
     success: bool
     steps: int
     writer_kwargs: dict[str, Any]
+    noisy: bool = False
 
 
 def env_info(
@@ -118,16 +122,29 @@ def _stack(frames: list[Any]) -> Any:
     return np.stack(frames)
 
 
-def record_episode(env: ManiSkillEnv, expert: Any, seed: int) -> EpisodeRecord:
-    """Run ``expert`` in ``env`` (one sub-env) from ``reset(seed=seed)`` until the episode ends."""
+def record_episode(
+    env: ManiSkillEnv, expert: Any, seed: int, noise: DemoNoise | None = None
+) -> EpisodeRecord:
+    """Run ``expert`` in ``env`` (one sub-env) from ``reset(seed=seed)`` until the episode ends.
+
+    With ``noise`` (and an episode its schedule noises), each executed action is the expert's
+    plus noise; the recorded label is the expert's own action for the state it was in.
+    """
     if env.num_envs != 1:
         raise ValueError(f"record_episode records one env, got num_envs={env.num_envs}")
+    stream = noise.for_episode(seed) if noise is not None else None
     td = env.reset(seed=seed)
-    frames, actions = [_frame(env, td)], []
+    frames, actions, executed = [_frame(env, td)], [], []
     flags: dict[str, list[bool]] = {k: [] for k in _FLAGS}
+    native = env.embodiment.to_robot_action
     while True:
         td = expert(td)
-        actions.append(_numpy(env.embodiment.to_robot_action(td["action"].clamp(-1, 1))[0]))
+        label = td["action"].clamp(-1, 1)
+        actions.append(_numpy(native(label)[0]))
+        if stream is not None:
+            act = torch.from_numpy(stream.perturb(len(executed), _numpy(label)))
+            td.set("action", act)
+            executed.append(_numpy(native(act)[0]))
         td = env.step(td)["next"]
         frames.append(_frame(env, td))
         for k in _FLAGS:
@@ -139,6 +156,12 @@ def record_episode(env: ManiSkillEnv, expert: Any, seed: int) -> EpisodeRecord:
         "actions": np.stack(actions).astype(np.float32),
         **{k: np.asarray(v, dtype=bool) for k, v in flags.items()},
     }
+    if stream is not None:
+        kwargs["step_data"] = {"executed_actions": np.stack(executed).astype(np.float32)}
     return EpisodeRecord(
-        seed=seed, success=flags["success"][-1], steps=len(actions), writer_kwargs=kwargs
+        seed=seed,
+        success=flags["success"][-1],
+        steps=len(actions),
+        writer_kwargs=kwargs,
+        noisy=stream is not None,
     )

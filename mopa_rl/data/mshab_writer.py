@@ -253,6 +253,7 @@ class MSHABTrajectoryWriter:
         instruction: str | None = None,
         control_mode: str = "pd_joint_delta_pos",
         reset_kwargs: Mapping[str, Any] | None = None,
+        step_data: Mapping[str, np.ndarray] | None = None,
         **extra: Any,
     ) -> int:
         """Write one episode and return its ``episode_id``.
@@ -264,6 +265,9 @@ class MSHABTrajectoryWriter:
             terminated, truncated, success, fail: ``(T,)`` flags (success/fail omitted if None).
             episode_seed: the reset seed that replays the episode.
             instruction: language instruction stored in the episode's json record.
+            step_data: further per-step datasets of the trajectory group, ``(T, ...)`` each (e.g.
+                ``executed_actions`` of noise-injected demos); readers that do not know them
+                ignore them, as ManiSkill's do.
             extra: further json fields of the episode record (e.g. expert name, task indices).
         """
         actions = np.asarray(actions, dtype=np.float32)
@@ -273,6 +277,14 @@ class MSHABTrajectoryWriter:
         flags = {"terminated": terminated, "truncated": truncated, "success": success, "fail": fail}
         flags = {k: self._flag(k, v, t) for k, v in flags.items() if v is not None}
         self._check_obs(obs, t + 1)
+        step_data = dict(step_data or {})
+        for key, value in step_data.items():
+            reserved = key in ("obs", "actions", *flags)
+            if reserved or np.shape(value)[:1] != (t,):
+                raise ValueError(
+                    f"{self.path}: step_data[{key!r}] must be a new key with {t} (T) rows, got "
+                    f"shape {np.shape(value)}" + (" (a reserved key)" if reserved else "")
+                )
         episode_id = self._next_id()
         part = self._open_part()
         name = f"traj_{episode_id}"
@@ -282,6 +294,8 @@ class MSHABTrajectoryWriter:
             group.create_dataset("actions", data=actions, dtype=np.float32)
             for flag, arr in flags.items():
                 group.create_dataset(flag, data=arr, dtype=bool)
+            for key, value in step_data.items():
+                group.create_dataset(key, data=np.asarray(value))
         except BaseException:
             if name in part:
                 del part[name]  # never commit a half-written trajectory
