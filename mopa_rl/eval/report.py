@@ -13,15 +13,19 @@ import json
 import math
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+from .breakdown import skill_breakdown
 
 __all__ = [
     "EpisodeResult",
     "SkillScore",
     "SuiteReport",
+    "breakdown_table",
     "markdown_table",
+    "plot_breakdown",
     "plot_success",
     "summarize",
     "write_report",
@@ -30,7 +34,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class EpisodeResult:
-    """One evaluated episode."""
+    """One evaluated episode; ``checks`` / ``values``: its :class:`~.breakdown.CheckTracker`."""
 
     skill: str
     run: int
@@ -39,6 +43,8 @@ class EpisodeResult:
     steps: int
     ret: float = 0.0
     video: str | None = None
+    checks: dict[str, dict[str, Any]] = field(default_factory=dict)
+    values: dict[str, dict[str, float]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,8 @@ class SkillScore:
     runs: tuple[float, ...]
     episodes: int
     mean_return: float = 0.0
+    #: :func:`~.breakdown.skill_breakdown` of the skill's episodes (rates of each check).
+    breakdown: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -73,6 +81,7 @@ class SuiteReport:
                     "runs": list(s.runs),
                     "episodes": s.episodes,
                     "mean_return": s.mean_return,
+                    "breakdown": s.breakdown,
                 }
                 for s in self.skills
             },
@@ -97,12 +106,14 @@ def summarize(
     """
     by_skill: dict[str, dict[int, list[bool]]] = defaultdict(lambda: defaultdict(list))
     returns: dict[str, list[float]] = defaultdict(list)
+    tracked: dict[str, list[tuple[dict, dict]]] = defaultdict(list)
     order: list[str] = []
     for r in results:
         if r.skill not in by_skill:
             order.append(r.skill)
         by_skill[r.skill][r.run].append(bool(r.success))
         returns[r.skill].append(float(r.ret))
+        tracked[r.skill].append((r.checks, r.values))
     skills = list(skills) if skills is not None else order
     missing = [s for s in skills if s not in by_skill]
     if missing:
@@ -121,6 +132,7 @@ def summarize(
                 tuple(rates),
                 sum(len(v) for v in runs.values()),
                 sum(rets) / len(rets),
+                skill_breakdown(tracked[skill]),
             )
         )
     return SuiteReport(name, tuple(scores), sum(s.mean for s in scores) / len(scores))
@@ -146,6 +158,74 @@ def markdown_table(reports: Sequence[SuiteReport]) -> str:
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+#: Float entries worth a column in the breakdown (the articulation's progress).
+_BREAKDOWN_VALUES = ("articulation_fraction",)
+
+
+def breakdown_table(reports: Sequence[SuiteReport]) -> str:
+    """Where each row fails: per skill, each check as ``ever / end`` (% of episodes true at some
+    step / at the episode's end), and the joint fraction reached (mean max / mean end)."""
+    lines = [
+        "| Method | Skill | checks: % ever / % at the end (mean first step) |",
+        "|---|---|---|",
+    ]
+    for rep in reports:
+        for s in rep.skills:
+            parts = []
+            for name, r in s.breakdown.items():
+                if name == "values":
+                    continue
+                first = "" if r["first_step"] is None else f" (t={r['first_step']:.0f})"
+                parts.append(f"{name} {r['ever']:.0f} / {r['end']:.0f}{first}")
+            for name, v in s.breakdown.get("values", {}).items():
+                if name in _BREAKDOWN_VALUES:
+                    parts.append(f"{name} max {v['max']:.2f} / end {v['end']:.2f}")
+            lines.append(f"| {rep.name} | {_short(s.skill)} | {' · '.join(parts) or '-'} |")
+    return "\n".join(lines)
+
+
+def plot_breakdown(reports: Sequence[SuiteReport], path: Path) -> Path:
+    """One panel per skill: each check's share of episodes true at some step (light) and at the
+    end (dark), one bar pair per row (policy, expert)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    skills = [s.skill for s in reports[0].skills]
+    fig, axes = plt.subplots(
+        1, len(skills), figsize=(2.6 * len(skills) + 1, 3.2), squeeze=False, sharey=True
+    )
+    for ax, skill in zip(axes[0], skills, strict=True):
+        names: list[str] = []
+        for rep in reports:
+            for s in rep.skills:
+                if s.skill == skill:
+                    names += [k for k in s.breakdown if k != "values" and k not in names]
+        width = 0.8 / len(reports)
+        for i, rep in enumerate(reports):
+            b = next(s.breakdown for s in rep.skills if s.skill == skill)
+            xs = [j + (i - (len(reports) - 1) / 2) * width for j in range(len(names))]
+            ever = [b.get(n, {}).get("ever", 0.0) for n in names]
+            end = [b.get(n, {}).get("end", 0.0) for n in names]
+            bars = ax.bar(xs, ever, width, alpha=0.35, label=f"{rep.name}: ever")
+            ax.bar(
+                xs, end, width, color=bars.patches[0].get_facecolor()[:3], label=f"{rep.name}: end"
+            )
+        ax.set_title(_short(skill), fontsize=9)
+        ax.set_xticks(range(len(names)))
+        ax.set_xticklabels(names, rotation=60, ha="right", fontsize=6)
+        ax.set_ylim(0, 105)
+    axes[0][0].set_ylabel("% of episodes")
+    axes[0][-1].legend(fontsize=6, loc="upper right")
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -198,10 +278,13 @@ def write_report(
         writer.writeheader()
         writer.writerows(rows)
     tmp.replace(paths["csv"])
-    _write_atomic(paths["md"], markdown_table(reports) + "\n")
+    md = markdown_table(reports) + "\n\n## Where episodes fail\n\n" + breakdown_table(reports)
+    _write_atomic(paths["md"], md + "\n")
     paths["episodes"] = out / "episodes.jsonl"
     _write_atomic(paths["episodes"], "".join(json.dumps(asdict(e)) + "\n" for e in episodes))
     paths["png"] = plot_success(reports, out / "success.png")
+    if any(s.breakdown for r in reports for s in r.skills):
+        paths["breakdown_png"] = plot_breakdown(reports, out / "breakdown.png")
     return paths
 
 

@@ -8,7 +8,12 @@ chunk of H = 4 actions, executes the first ``n_exec`` = 2, then replans
 evaluation is reproducible end to end.
 
 Episodes are spread over worker processes (one CPU simulation each); each worker loads the policy
-once from the checkpoint directory.
+once from the checkpoint directory. The cameras are rendered only where something reads them: a
+policy that reads no image (the state-only baseline) and the privileged experts run in state
+mode unless the episode is filmed.
+
+Every success check the task reports is followed through each episode (:mod:`.breakdown`), so the
+report says where episodes fail, not only how often.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import torch
 
 from mopa_rl import keys
 
+from .breakdown import CheckTracker
 from .report import EpisodeResult
 
 __all__ = ["EpisodeSpec", "PolicySpec", "run_episodes", "run_episodes_parallel"]
@@ -131,11 +137,14 @@ def run_episodes(
     max_steps: int = 200,
     n_exec: int | None = None,
     video_dir: str | Path | None = None,
-    obs_mode: str = "rgb",
+    obs_mode: str | None = None,
     assist: PolicySpec | None = None,
 ) -> list[EpisodeResult]:
     """Run ``episodes`` in this process with ``policy`` (a MoPA policy, or ``None`` = the expert;
-    ``assist``: a :class:`PolicySpec` whose ``expert_dims`` / ``expert_prob`` make it a hybrid)."""
+    ``assist``: a :class:`PolicySpec` whose ``expert_dims`` / ``expert_prob`` make it a hybrid).
+
+    ``obs_mode`` None: ``"rgb"`` when the policy reads cameras or the episode is filmed, else
+    ``"state"`` (no rendering; the simulation, and so the outcome, is the same)."""
     from torchrl.envs import InitTracker, TransformedEnv
     from torchrl.envs.utils import step_mdp
 
@@ -143,20 +152,22 @@ def run_episodes(
 
     results: list[EpisodeResult] = []
     envs: dict[str, Any] = {}
+    reads_images = policy is not None and bool(getattr(policy, "cameras", True))
     try:
         for spec in episodes:
-            if spec.skill not in envs:
+            mode = obs_mode or ("rgb" if reads_images or spec.video else "state")
+            if (spec.skill, mode) not in envs:
                 env = make_env(
                     spec.skill,
-                    obs_mode=obs_mode,
+                    obs_mode=mode,
                     render_mode="rgb_array",
                     max_episode_steps=max_steps,
                 )
-                envs[spec.skill] = (
+                envs[spec.skill, mode] = (
                     TransformedEnv(env, InitTracker()),
                     _actor_for(env, policy, n_exec, assist),
                 )
-            tenv, (act, start) = envs[spec.skill]
+            tenv, (act, start) = envs[spec.skill, mode]
             results.append(_episode(tenv, act, start, spec, max_steps, video_dir, step_mdp))
     finally:
         for tenv, _ in envs.values():
@@ -177,6 +188,8 @@ def _episode(
     td = tenv.reset(seed=spec.seed)
     frames: dict[str, list[torch.Tensor]] = {}
     success, ret, steps = False, 0.0, 0
+    tracker = CheckTracker()
+    task_keys = getattr(tenv.base_env, "task_info_keys", None)  # None: every info entry
     with torch.no_grad():
         for t in range(1, max_steps + 1):
             steps = t
@@ -187,16 +200,21 @@ def _episode(
                 _grab_frames(tenv, nxt, frames)
             ret += float(nxt["reward"].sum())
             success = success or bool(nxt["success"].any())
+            tracker.update(t, nxt, task_keys)
             if bool(nxt["done"].any()):
                 break
             td = step_mdp(td)
     video = _save_video(frames, video_dir, spec) if spec.video and frames else None
-    return EpisodeResult(spec.skill, spec.run, spec.seed, success, steps, ret, video)
+    checks, values = tracker.to_dict()
+    return EpisodeResult(
+        spec.skill, spec.run, spec.seed, success, steps, ret, video, checks, values
+    )
 
 
 def _grab_frames(tenv: Any, nxt: Any, frames: dict[str, list[torch.Tensor]]) -> None:
-    for cam in tenv.base_env.cameras:
-        frames.setdefault(cam, []).append(nxt[keys.image_key(cam)][0])
+    if tenv.base_env.obs_mode != "state":
+        for cam in tenv.base_env.cameras:
+            frames.setdefault(cam, []).append(nxt[keys.image_key(cam)][0])
     third = tenv.base_env.render()[0]  # (H, W, 3)
     frames.setdefault("third_person", []).append(third.permute(2, 0, 1).cpu())
 
