@@ -1,0 +1,42 @@
+"""Compare two evaluations on their shared held-out seeds: paired exact McNemar test, Fisher's
+exact test and a paired bootstrap interval of the difference, per skill and for the suite mean.
+
+    python scripts/compare.py runs/a/eval runs/b/eval                # folders with episodes.jsonl
+    python scripts/compare.py A/episodes.jsonl B/episodes.jsonl --names MoPA state-MLP --json out.json
+
+Prints a markdown table (rates in percent, diff = A - B).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from mopa_rl.eval.stats import compare_files, comparison_table
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("a", help="episodes.jsonl of A (or its folder)")
+    parser.add_argument("b", help="episodes.jsonl of B (or its folder)")
+    parser.add_argument("--names", nargs=2, default=("A", "B"), metavar=("NAME_A", "NAME_B"))
+    parser.add_argument("--reps", type=int, default=10_000, help="bootstrap resamples")
+    parser.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    args = parser.parse_args(argv)
+    rows, notes = compare_files(args.a, args.b, reps=args.reps, seed=args.seed)
+    print(comparison_table(rows, *args.names))
+    for note in notes:
+        print(f"note: {note}")
+    if args.json is not None:
+        tmp = args.json.with_name(args.json.name + ".tmp")
+        tmp.write_text(json.dumps({"a": args.a, "b": args.b, "rows": [r.to_dict() for r in rows],
+                                   "notes": notes}, indent=1))  # fmt: skip
+        tmp.replace(args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
