@@ -85,6 +85,7 @@ def make_env(
     mshab: Mapping[str, str] | None = None,
     seed: int | None = None,
     seed_range: tuple[int, int] | None = None,
+    info_keys: Mapping[str, torch.dtype] | None = None,
     **gym_kwargs: Any,
 ) -> ManiSkillEnv:
     """Build a TorchRL env (:class:`ManiSkillEnv`) for a ManiSkill, MiniHAB or MS-HAB task.
@@ -105,6 +106,10 @@ def make_env(
         mshab: for MS-HAB ids: ``{"task": "set_table", "split": "train", "target": "all"}``.
         seed: seeds the episode-seed generator (same as calling ``env.set_seed(seed)``).
         seed_range: ``(low, high)`` the generator draws episode seeds from (default all).
+        info_keys: the exact ``("info", ...)`` entries (name -> ``torch.bool``/``torch.float32``),
+            entries the task does not report filled with "not applicable" values, so envs of
+            different tasks stack (MiniHAB: ``mopa_rl.envs.minihab.info_keys.info_keys_for``);
+            ``None``: the task's own (see :class:`ManiSkillEnv`).
         gym_kwargs: forwarded to ``gym.make``.
 
     Raises:
@@ -168,6 +173,7 @@ def make_env(
         instruction=instruction,
         ignore_terminations=ignore_terminations,
         seed_range=seed_range,
+        info_keys=info_keys,
     )
     if seed is not None:
         env.set_seed(seed)

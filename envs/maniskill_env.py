@@ -7,7 +7,9 @@ then the specs disagree with the data. :class:`ManiSkillEnv` is a dedicated wrap
   ``reset(options={"env_idx": ...})``;
 - observations under TorchRL's VLA schema keys (:mod:`mopa_rl.keys`): the proprioceptive state
   ``(B, D)``, camera images ``uint8 (B, 3, H, W)``, optional depth ``int16 (B, 1, H, W)``, the
-  language instruction, ``success``/``fail`` and every other check the task reports in ``info``;
+  language instruction, ``success``/``fail`` and every other check the task reports in ``info``
+  (or exactly a given key set, ``info_keys``, so that different tasks stack in one batched env or
+  collector: entries the task does not report hold :data:`INFO_FILLERS`);
 - actions are the embodiment's whole-body vector in ``[-1, 1]`` (Fetch: 11-D), expanded to the
   controller's native vector (Fetch: 13-D ``pd_joint_delta_pos`` with the head held still);
 - every episode has a recorded seed (``"episode_seed"``): ``env.reset(seed=s)`` replays it. Seeds
@@ -32,10 +34,13 @@ from mopa_rl.embodiment import Embodiment
 
 from .observations import StateComposer, StateLayout, camera_frames
 
-__all__ = ["OBS_MODES", "ManiSkillEnv"]
+__all__ = ["INFO_FILLERS", "OBS_MODES", "ManiSkillEnv"]
 
 #: mopa-rl observation modes -> ManiSkill obs modes.
 OBS_MODES: dict[str, str] = {"state": "state_dict", "rgb": "rgb", "rgbd": "rgb+depth"}
+#: The "not applicable" value of an ``("info", k)`` entry the task does not report (``info_keys``),
+#: per dtype: a flag that was not checked is ``False``, a quantity that was not measured ``NaN``.
+INFO_FILLERS: dict[torch.dtype, bool | float] = {torch.bool: False, torch.float32: float("nan")}
 # info entries that are bookkeeping, not task checks.
 _INFO_SKIP = frozenset({"elapsed_steps", "reconfigure", "success", "fail"})
 
@@ -55,6 +60,16 @@ class ManiSkillEnv(EnvBase):
         seed_range: ``(low, high)``: episode seeds drawn by the env (``set_seed``) lie in
             ``[low, high)``, e.g. a split of :mod:`mopa_rl.splits` so that online rollouts never
             replay a demonstration or evaluation episode. Default: all of ``[0, 2**31)``.
+        info_keys: the ``("info", ...)`` entries (name -> ``torch.bool`` or ``torch.float32``)
+            the spec and every output hold, exactly; entries the task does not report are
+            :data:`INFO_FILLERS`. Envs of different tasks given the same ``info_keys`` have the
+            same specs (e.g. :func:`mopa_rl.envs.minihab.info_keys.info_keys_for`). ``None``:
+            the task's own entries. Every entry the task reports must be listed, with its dtype.
+
+    Attributes:
+        task_info_keys: the info entries the task itself reports (the others of ``info_keys``
+            are fillers): reports use it to tell applicable checks from "not applicable".
+        info_keys: the info entries of the spec and outputs, name -> dtype.
     """
 
     batch_locked = True
@@ -70,6 +85,7 @@ class ManiSkillEnv(EnvBase):
         instruction: str | Sequence[str] | None = None,
         ignore_terminations: bool = False,
         seed_range: tuple[int, int] | None = None,
+        info_keys: Mapping[str, torch.dtype] | None = None,
     ) -> None:
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {sorted(OBS_MODES)}, got {obs_mode!r}")
@@ -95,14 +111,22 @@ class ManiSkillEnv(EnvBase):
         self.max_episode_steps = _max_episode_steps(gym_env)
         self._instruction = self._make_instruction(instruction)
         info = base.get_info()
-        self._info_keys = tuple(
-            k
+        reported = {
+            k: _info_dtype(v)
             for k, v in info.items()
             if k not in _INFO_SKIP and torch.is_tensor(v) and v.shape == (num_envs,)
-        )
+        }
+        self.task_info_keys: tuple[str, ...] = tuple(reported)
+        self.info_keys: dict[str, torch.dtype] = self._checked_info_keys(info_keys, reported)
+        # Fillers are built once; every output gets a fresh copy (outputs must not alias).
+        self._info_fill = {
+            k: torch.full((num_envs, 1), INFO_FILLERS[dtype], dtype=dtype, device=device)
+            for k, dtype in self.info_keys.items()
+            if k not in reported
+        }
         self._has_fail = "fail" in info
         self._no_fail = torch.zeros(num_envs, dtype=torch.bool, device=device)
-        self._make_specs(obs_shapes, info)
+        self._make_specs(obs_shapes)
         self._seed_rng = np.random.default_rng()
         low, high = seed_range if seed_range is not None else (0, 2**31)
         if not 0 <= low < high <= 2**31:
@@ -157,6 +181,32 @@ class ManiSkillEnv(EnvBase):
                 f"env {self.env_id!r} has no camera(s) {missing}; available: {available}"
             )
 
+    def _checked_info_keys(
+        self, info_keys: Mapping[str, torch.dtype] | None, reported: Mapping[str, torch.dtype]
+    ) -> dict[str, torch.dtype]:
+        if info_keys is None:
+            return dict(reported)
+        keys = dict(info_keys)
+        for k, dtype in keys.items():
+            if dtype not in INFO_FILLERS:
+                raise ValueError(
+                    f"env {self.env_id!r}: info_keys[{k!r}] must be torch.bool or torch.float32, "
+                    f"got {dtype!r}"
+                )
+        missing = [k for k in reported if k not in keys]
+        if missing:
+            raise ValueError(
+                f"env {self.env_id!r} reports info entries {missing} that info_keys does not list "
+                f"(it lists {list(keys)}); add them with their dtypes {[str(reported[k]) for k in missing]}"
+            )
+        wrong = {k: (str(keys[k]), str(d)) for k, d in reported.items() if keys[k] != d}
+        if wrong:
+            raise ValueError(
+                f"env {self.env_id!r}: info_keys gives other dtypes than the task reports, "
+                f"key: (given, reported) {wrong}"
+            )
+        return keys
+
     def _make_instruction(
         self, instruction: str | Sequence[str] | None
     ) -> NonTensorData | NonTensorStack:
@@ -173,7 +223,7 @@ class ManiSkillEnv(EnvBase):
             )
         return NonTensorStack(*[NonTensorData(s, device=self.device) for s in instruction])
 
-    def _make_specs(self, obs_shapes: Mapping[str, Any], info: Mapping[str, torch.Tensor]) -> None:
+    def _make_specs(self, obs_shapes: Mapping[str, Any]) -> None:
         B = self.batch_size
         obs = Composite(
             state=Unbounded(shape=(*B, self.state_layout.dim), dtype=torch.float32),
@@ -191,8 +241,8 @@ class ManiSkillEnv(EnvBase):
                 obs["depth"] = depths
         flag = Categorical(2, shape=(*B, 1), dtype=torch.bool)
         info_spec = Composite(shape=B)
-        for k in self._info_keys:
-            info_spec[k] = _info_leaf_spec(info[k], B)
+        for k, dtype in self.info_keys.items():
+            info_spec[k] = _info_leaf_spec(dtype, B)
         self.observation_spec = Composite(
             observation=obs,
             language_instruction=NonTensor(shape=B, example_data="pick up the apple"),
@@ -335,6 +385,7 @@ class ManiSkillEnv(EnvBase):
                     device=dev,
                 )
         fail = info["fail"] if self._has_fail else self._no_fail
+        fill = self._info_fill
         return new(
             {
                 "observation": new(observation, batch_size=B, device=dev),
@@ -342,7 +393,10 @@ class ManiSkillEnv(EnvBase):
                 "success": _as_flag(info["success"], B, dev),
                 "fail": _as_flag(fail, B, dev),
                 "info": new(
-                    {k: _info_leaf(info[k], B, dev) for k in self._info_keys},
+                    {
+                        k: _info_leaf(info[k], B, dev) if k not in fill else fill[k].clone()
+                        for k in self.info_keys
+                    },
                     batch_size=B,
                     device=dev,
                 ),
@@ -399,12 +453,16 @@ def _as_flag(x: Any, batch_size: torch.Size, device: torch.device) -> torch.Tens
     return (x if x.dtype == torch.bool else x != 0).reshape(*batch_size, 1).clone()
 
 
+def _info_dtype(x: torch.Tensor) -> torch.dtype:
+    """An info entry is a flag (bool) or a quantity (any other dtype, reported as float32)."""
+    return torch.bool if x.dtype == torch.bool else torch.float32
+
+
 def _info_leaf(x: torch.Tensor, batch_size: torch.Size, device: torch.device) -> torch.Tensor:
-    dtype = torch.bool if x.dtype == torch.bool else torch.float32
-    return x.to(device=device, dtype=dtype).reshape(*batch_size, 1)
+    return x.to(device=device, dtype=_info_dtype(x)).reshape(*batch_size, 1)
 
 
-def _info_leaf_spec(x: torch.Tensor, batch_size: torch.Size) -> Any:
-    if x.dtype == torch.bool:
+def _info_leaf_spec(dtype: torch.dtype, batch_size: torch.Size) -> Any:
+    if dtype == torch.bool:
         return Categorical(2, shape=(*batch_size, 1), dtype=torch.bool)
     return Unbounded(shape=(*batch_size, 1), dtype=torch.float32)
