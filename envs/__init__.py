@@ -2,7 +2,8 @@
 
 ``make_env(env_id, num_envs=1, obs_mode="rgb", ...)`` returns a TorchRL :class:`ManiSkillEnv` for
 ManiSkill's built-in Fetch tasks, MiniHAB and MS-HAB; ``make_expert(env)`` the privileged
-feedback expert of a MiniHAB env (a TensorDict module writing ``"action"``).
+feedback expert of a MiniHAB env (a TensorDict module writing ``"action"``);
+``SkillCycleEnv(envs)`` plays several skill envs in one slot, switching at resets.
 """
 
 # Must run before anything imports mani_skill: it fixes ManiSkill's asset folder.
@@ -11,6 +12,7 @@ from .factory import list_env_ids, make_env, resolve_backends
 from .maniskill_env import OBS_MODES, ManiSkillEnv
 from .mshab import MSHAB_ENV_IDS, make_mshab_gym_env
 from .observations import StateLayout
+from .skill_cycle import SkillCycleEnv
 from .vulkan import VulkanUnavailableError, probe_render_device
 
 # Registers the MiniHAB skill ids with ManiSkill (mopa_rl.envs.minihab.SUITES lists them).
@@ -23,6 +25,7 @@ __all__ = [
     "ManiSkillEnv",
     "MiniHABExpert",
     "MissingAssetsError",
+    "SkillCycleEnv",
     "StateLayout",
     "VulkanUnavailableError",
     "check_maniskill_assets",

@@ -1,11 +1,15 @@
 """Rollout collection with TorchRL collectors over MiniHAB skills.
 
-Every worker process runs one CPU simulation of one skill (``workers_per_skill`` of each), wrapped
-with ``InitTracker`` (the chunk executor replans at resets) and ``ExpertLabel`` (the expert's action
-for every visited state, computed next to the simulator). The collectors yield *complete*
-trajectories (``trajs_per_batch``, ``traj_format="cat"``); :func:`split_trajectories` cuts them
-into episodes. Episode seeds are drawn from the online split (:mod:`mopa_rl.splits`), so online
-rollouts never replay a demonstration or evaluation episode.
+A suite has ``skills x workers_per_skill`` env *slots*, each a CPU simulation of one skill wrapped
+with ``InitTracker`` (the chunk executor replans at resets) and ``ExpertLabel`` (the expert's
+action for every visited state, computed next to the simulator). They are dealt round robin to
+``workers`` worker processes (default: one per usable CPU core, at most one per slot); a worker
+with several slots plays them episode by episode (:class:`~mopa_rl.envs.SkillCycleEnv`). Every
+env is built with the suite's info key set (:func:`mopa_rl.envs.minihab.info_keys.info_keys_for`),
+so Pick, Place and Open/Close workers have identical specs and their outputs stack. The
+collectors yield *complete* trajectories (``trajs_per_batch``, ``traj_format="cat"``);
+:func:`split_trajectories` cuts them into episodes. Episode seeds are drawn from the online split
+(:mod:`mopa_rl.splits`), so online rollouts never replay a demonstration or evaluation episode.
 
 On a GPU machine the same code runs with one batched env per skill (``num_envs`` sub-envs).
 Learner weights reach the workers with TorchRL's weight-update mechanism
@@ -14,6 +18,7 @@ Learner weights reach the workers with TorchRL's weight-update mechanism
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -23,12 +28,22 @@ from tensordict import TensorDictBase
 
 from mopa_rl.splits import ONLINE_SEEDS
 
-__all__ = ["EnvFactory", "Trajectory", "make_collector", "split_trajectories"]
+__all__ = [
+    "EnvFactory",
+    "Trajectory",
+    "WorkerEnvFactory",
+    "default_workers",
+    "make_collector",
+    "split_trajectories",
+    "usable_cpus",
+    "worker_factories",
+]
 
 
 @dataclass(frozen=True)
 class EnvFactory:
-    """Picklable env constructor for collector workers (spawned processes re-import it)."""
+    """Picklable constructor of one env slot (spawned processes re-import it; hashable, as
+    ``ParallelEnv`` compares its factories)."""
 
     skill: str
     seed: int
@@ -37,6 +52,8 @@ class EnvFactory:
     label: bool = True
     num_envs: int = 1
     coach: bool = False
+    info_keys: tuple[tuple[str, torch.dtype], ...] | None = None
+    """The ``("info", ...)`` entries as ``(name, dtype)`` pairs (null: the skill's own)."""
 
     def __call__(self) -> Any:
         from torchrl.envs import Compose, InitTracker, TransformedEnv
@@ -50,6 +67,7 @@ class EnvFactory:
             max_episode_steps=self.max_steps,
             seed=self.seed,
             seed_range=(ONLINE_SEEDS.start, ONLINE_SEEDS.stop),
+            info_keys=None if self.info_keys is None else dict(self.info_keys),
         )
         transforms = [InitTracker()]
         if self.label:
@@ -57,6 +75,36 @@ class EnvFactory:
 
             transforms.append(ExpertLabel(coach=self.coach))
         return TransformedEnv(env, Compose(*transforms))
+
+
+@dataclass(frozen=True)
+class WorkerEnvFactory:
+    """The env of one worker process: its slot's env, or with several slots a
+    :class:`~mopa_rl.envs.SkillCycleEnv` that plays them episode by episode."""
+
+    slots: tuple[EnvFactory, ...]
+
+    def __call__(self) -> Any:
+        if len(self.slots) == 1:
+            return self.slots[0]()
+        from mopa_rl.envs import SkillCycleEnv
+
+        return SkillCycleEnv([slot() for slot in self.slots])
+
+
+def usable_cpus() -> int:
+    """CPU cores this process may run on (its affinity mask, e.g. under taskset or a container
+    limit; ``os.cpu_count()`` where the platform has no affinity)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - macOS, Windows
+        return os.cpu_count() or 1
+
+
+def default_workers(slots: int) -> int:
+    """Worker processes for ``slots`` env slots: one per usable core, never more than slots (a
+    CPU simulation keeps one core busy; more processes than cores only take turns)."""
+    return max(1, min(slots, usable_cpus()))
 
 
 def make_collector(
@@ -73,21 +121,26 @@ def make_collector(
     frames_per_batch: int = 50,
     ray_address: str | None = None,
     coach: bool = False,
+    workers: int | None = None,
 ) -> Any:
     """A collector yielding batches of ``episodes`` complete trajectories, forever.
 
     Args:
-        skills: env ids; each gets ``workers_per_skill`` worker processes (``kind="single"``: one
-            env in this process, only for one skill).
+        skills: env ids; each gets ``workers_per_skill`` env slots.
         policy: the acting module (e.g. :class:`~mopa_rl.online.mixture.MixturePolicy`).
-        seed: offsets the workers' episode-seed generators (worker ``i`` uses ``seed + i``).
+        seed: offsets the slots' episode-seed generators (slot ``i`` uses ``seed + i``).
         kind: ``"sync"`` (MultiSyncCollector), ``"async"`` (MultiAsyncCollector), ``"single"``
-            (Collector in this process) or ``"ray"`` (TorchRL's RayCollector: one Ray actor per
-            env, on this machine or on a Ray cluster; needs the ``ray`` extra).
+            (Collector in this process: one worker, cycling through every slot) or ``"ray"``
+            (TorchRL's RayCollector: one Ray actor per worker, on this machine or on a Ray
+            cluster; needs the ``ray`` extra).
         frames_per_batch: polling granularity of the workers (frames between hand-offs).
         ray_address: ``kind="ray"``: an existing cluster (``"auto"`` or ``"HOST:6379"``; null:
-            start a local one with one CPU per env).
+            start a local one with one CPU per worker).
         coach: label (and, where the mixture picks the expert, act) with the coaching expert.
+        workers: worker processes; the slots are dealt to them round robin and a worker with
+            several plays them in turn, episode by episode. ``None``: :func:`default_workers`
+            (one per usable core, at most one per slot); with ``kind="ray"`` one per slot (the
+            cluster's cores are not this machine's).
     """
     import torch.multiprocessing as mp
     from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
@@ -97,11 +150,19 @@ def make_collector(
         # Spawned workers receive the policy's storages; the default file-descriptor strategy
         # fails on machines whose fd passing is restricted ("unable to resize file ... (22)").
         mp.set_sharing_strategy("file_system")
-    factories = [
-        EnvFactory(skill, seed + i * len(skills) + j, obs_mode, max_steps, label, coach=coach)
-        for i in range(workers_per_skill)
-        for j, skill in enumerate(skills)
-    ]
+    if workers is None and kind == "ray":
+        workers = len(skills) * workers_per_skill  # the cluster's cores are not this machine's
+    factories = worker_factories(
+        skills,
+        workers_per_skill=workers_per_skill,
+        workers=workers,
+        seed=seed,
+        obs_mode=obs_mode,
+        max_steps=max_steps,
+        label=label,
+        coach=coach,
+        single=kind == "single",
+    )
     if kind == "ray":
         return _ray_collector(factories, policy, episodes, frames_per_batch, ray_address)
     common = dict(
@@ -112,10 +173,6 @@ def make_collector(
         traj_format="cat",
     )
     if kind == "single":
-        if len(factories) != 1:
-            raise ValueError(
-                f"kind='single' runs one env, got {len(factories)} (skills x workers_per_skill)"
-            )
         return Collector(factories[0], **common)
     # atomic: workers act with a private copy that changes only on update_policy_weights_().
     schemes = {"policy": SharedMemWeightSyncScheme(atomic=True)}
@@ -126,8 +183,57 @@ def make_collector(
     raise ValueError(f"collector kind must be single|sync|async|ray, got {kind!r}")
 
 
+def worker_factories(
+    skills: Sequence[str],
+    *,
+    workers_per_skill: int = 1,
+    workers: int | None = None,
+    seed: int = 0,
+    obs_mode: str = "rgb",
+    max_steps: int = 200,
+    label: bool = True,
+    coach: bool = False,
+    single: bool = False,
+) -> list[WorkerEnvFactory]:
+    """One env factory per worker process: the ``skills x workers_per_skill`` slots dealt round
+    robin (worker ``w`` gets slots ``w, w + workers, ...``), each slot with its own episode seed
+    and the suite's info key set. ``single``: one worker with every slot (``workers`` must be
+    1 or ``None``)."""
+    from mopa_rl.envs.minihab.info_keys import info_keys_for
+
+    if workers_per_skill < 1:
+        raise ValueError(f"workers_per_skill must be >= 1, got {workers_per_skill}")
+    info_keys = tuple(info_keys_for(skills).items())
+    slots = [
+        EnvFactory(
+            skill,
+            seed + i * len(skills) + j,
+            obs_mode,
+            max_steps,
+            label,
+            coach=coach,
+            info_keys=info_keys,
+        )
+        for i in range(workers_per_skill)
+        for j, skill in enumerate(skills)
+    ]
+    if single:
+        if workers not in (None, 1):
+            raise ValueError(
+                f"kind='single' runs one worker in this process, got workers={workers}"
+            )
+        workers = 1
+    n = default_workers(len(slots)) if workers is None else workers
+    if not 1 <= n <= len(slots):
+        raise ValueError(
+            f"workers must be in [1, {len(slots)}] (each worker plays at least one of the "
+            f"{len(slots)} env slots, skills x workers_per_skill), got {workers}"
+        )
+    return [WorkerEnvFactory(tuple(slots[w::n])) for w in range(n)]
+
+
 def _ray_collector(
-    factories: list[EnvFactory],
+    factories: list[WorkerEnvFactory],
     policy: Any,
     episodes: int,
     frames_per_batch: int,
