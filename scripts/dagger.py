@@ -4,13 +4,18 @@
     python scripts/dagger.py checkpoint=RUN_DIR suite=MiniHAB-PickApple-v0 iterations=4 \\
         episodes_per_skill=8 train_steps=500 workers_per_skill=2 beta0=1.0 beta_decay=0.5 out=DIR
     python scripts/dagger.py checkpoint=RUN_DIR labels=self iterations=3 out=DIR   # self-imitation
+    python scripts/dagger.py checkpoint=RUN_DIR iterations=10 patience=3 workers=2 out=DIR
     python scripts/dagger.py ... out=DAGGER_DIR        # again: resumes after the last finished iteration
+    python scripts/evaluate.py checkpoint=DAGGER_DIR/best out=EVAL_DIR   # the best iteration
 
 Each iteration rolls out the mixture policy (expert with probability beta_k) in TorchRL collector
-workers, appends the visited states with the expert's labels to the memory-mapped buffer, trains
-``train_steps`` steps and evaluates on the same held-out seeds. Writes DAGGER_DIR/iter_<k>/
-(results.json like scripts/evaluate.py, rollouts/), DAGGER_DIR/summary.json (success per
-iteration), DAGGER_DIR/success_curve.png and DAGGER_DIR/train/ (checkpoints, logs).
+workers (``workers``, default one per CPU core, each cycling through its share of the skills),
+appends the visited states with the expert's labels to the memory-mapped buffer, trains
+``train_steps`` steps and evaluates on the same held-out seeds. The best iteration (suite mean
+success, ties by mean return) is kept as DAGGER_DIR/best; ``patience=P`` stops after P iterations
+without a new best. Writes DAGGER_DIR/iter_<k>/ (results.json like scripts/evaluate.py,
+rollouts/), DAGGER_DIR/summary.json (success per iteration, the best one), DAGGER_DIR/best,
+DAGGER_DIR/success_curve.png and DAGGER_DIR/train/ (checkpoints, logs).
 """
 
 from __future__ import annotations
@@ -33,6 +38,11 @@ def main(cfg: Any) -> None:
     summary = run_dagger(cfg)
     png = plot_curve(summary, f"{cfg.out}/success_curve.png")
     print(summary_table(summary))
+    best = summary["best"]
+    stop = " (stopped early)" if summary["stopped_early"] else ""
+    print(
+        f"[dagger] best: iteration {best['iteration']}{stop}, {best['link']} -> {best['checkpoint']}"
+    )
     print(f"[dagger] summary: {cfg.out}/summary.json; curve: {png}")
 
 

@@ -11,11 +11,14 @@ Each iteration ``k = 1..K``:
 3. train ``train_steps`` more steps on demos + appended episodes (:func:`mopa_rl.train.loop.fit`),
    checkpoint (``OUT/train/checkpoints``);
 4. evaluate with the paper's protocol on the same held-out seeds every iteration
-   (``OUT/iter_k/results.json``); ``OUT/iter_0`` is the imitation starting point.
+   (``OUT/iter_k/results.json``); ``OUT/iter_0`` is the imitation starting point;
+5. keep the best iteration so far (:mod:`.best`: macro-mean success, ties by mean return) as
+   ``OUT/best``; with ``patience=P`` stop once ``P`` iterations in a row brought no new best.
 
 ``OUT/state.json`` records the finished iterations; a killed run resumes after the last of them and
 loses at most the iteration in progress (its appended rows are rolled back by rebuilding the append
-folder from the staged rollouts of the finished iterations).
+folder from the staged rollouts of the finished iterations; the best iteration is recomputed from
+the recorded ones and ``OUT/best`` repaired to match).
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ from tensordict import TensorDict
 
 from mopa_rl.train.checkpoint import resolve_checkpoint
 
+from .best import BEST_LINK, best_index, keep_best, patience_exhausted, prune_kept, score
+
 __all__ = ["DaggerConfig", "beta_at", "run_dagger"]
 
 
@@ -46,7 +51,8 @@ class DaggerConfig:
     """Suite or single env id."""
     iterations: int = 3
     episodes_per_skill: int = 4
-    """Rollouts per skill and iteration."""
+    """Rollouts per skill and iteration (at least: collection stops once every skill has this
+    many, and keeps what the other workers finished meanwhile)."""
     beta0: float = 1.0
     """Expert probability of iteration 1 (Ross et al.: beta_1 = 1) ..."""
     beta_decay: float = 0.5
@@ -70,6 +76,15 @@ class DaggerConfig:
     also continues the checkpoint's AdamW moments and EMA weights."""
     warmup_steps: int = 20
     workers_per_skill: int = 1
+    """Env slots per skill (simulations of that skill running side by side)."""
+    workers: int | None = None
+    """Collector worker processes; the slots (skills x workers_per_skill) are dealt to them round
+    robin and a worker with several plays them in turn, episode by episode. null: one per CPU
+    core this process may use (os.sched_getaffinity), at most one per slot (collector=ray: one
+    per slot)."""
+    patience: int = 0
+    """Early stop: end the run once this many iterations in a row brought no new best held-out
+    score (0: off, run every iteration)."""
     collector: str = "sync"
     """sync (MultiSyncCollector) | async (MultiAsyncCollector) | single (this process) | ray
     (RayCollector)."""
@@ -179,11 +194,43 @@ class DaggerRun:
 
     def _save_state(self) -> None:
         _write_json(self.state_path, self.state)
-        rows = [{"iteration": it["iteration"], **it["eval"]} for it in self.state["iterations"]]
-        _write_json(
-            self.out / "summary.json",
-            {"config": asdict(self.cfg), "labels": self.cfg.labels, "iterations": rows},
+        its = self.state["iterations"]
+        rows = [{"iteration": it["iteration"], **it["eval"]} for it in its]
+        summary = {"config": asdict(self.cfg), "labels": self.cfg.labels, "iterations": rows}
+        if "best" in self.state:
+            summary["best"] = {**self.state["best"], "link": str(self.out / BEST_LINK)}
+        summary["stopped_early"] = self.state["finished"] < self.cfg.iterations and (
+            patience_exhausted(its, self.cfg.patience)
         )
+        _write_json(self.out / "summary.json", summary)
+
+    def _keep_best(self) -> int:
+        """Point ``OUT/best`` at the best recorded iteration's checkpoint (kept apart from the
+        rotating training checkpoints), record it in the state; returns its iteration."""
+        its = self.state["iterations"]
+        best = its[best_index(its)]
+        # Iteration 0 is the imitation checkpoint (records of older runs do not name it).
+        source = Path(best.get("checkpoint") or self.state["checkpoint"])
+        kept = keep_best(self.out, best["iteration"], source)
+        success, ret = score(best["eval"])
+        self.state["best"] = {
+            "iteration": best["iteration"],
+            "checkpoint": str(kept),
+            "source": str(source),
+            "mean": success,
+            "mean_return": ret if ret > float("-inf") else None,
+        }
+        return best["iteration"]
+
+    def _record(self, record: dict[str, Any] | None = None) -> None:
+        """Add a finished iteration (none: just reconcile after a restart) and keep the best:
+        its copy and link first, then the state, then remove former bests' copies, so a kill at
+        any point leaves the recorded best's copy in place for the next start to link again."""
+        if record is not None:
+            self.state["iterations"].append(record)
+        best = self._keep_best()
+        self._save_state()
+        prune_kept(self.out, best)
 
     def _sync_append_folder(self, tc: Any) -> None:
         """Roll the append folder back to the finished iterations: a killed iteration may have
@@ -230,13 +277,16 @@ class DaggerRun:
             logger = make_logger(tc, train_dir, run.logger_state)
             if self.state["finished"] == 0 and not self.state["iterations"]:
                 report = self._evaluate(ckpt, 0)
-                self.state["iterations"].append(
-                    {"iteration": 0, "beta": None, "collected": {}, "eval": report}
-                )
-                self._save_state()
+                record = {"iteration": 0, "beta": None, "collected": {}, "eval": report}
+                self._record({**record, "checkpoint": str(ckpt)})
+            else:
+                self._record()  # repairs OUT/best after a kill between keeping and recording
             collector = None
             try:
                 for k in range(self.state["finished"] + 1, cfg.iterations + 1):
+                    if patience_exhausted(self.state["iterations"], cfg.patience):
+                        self._stop_early(k)
+                        break
                     if collector is None:
                         collector = self._make_collector(run)
                     record = self._iteration(k, run, collector, fit, logger, meta)
@@ -244,14 +294,22 @@ class DaggerRun:
                     record["eval"] = self._evaluate(saved, k)
                     record["checkpoint"] = str(saved)
                     self.state["finished"] = k
-                    self.state["iterations"].append(record)
-                    self._save_state()
+                    self._record(record)
             finally:
                 if collector is not None:
                     collector.shutdown()
         finally:
             shutdown(ctx)
         return json.loads((self.out / "summary.json").read_text())
+
+    def _stop_early(self, k: int) -> None:
+        best = self.state["best"]["iteration"]
+        print(
+            f"[dagger] early stop before iteration {k}: no better held-out score than iteration "
+            f"{best}'s for {self.cfg.patience} iteration(s) (patience={self.cfg.patience})",
+            flush=True,
+        )
+        self._save_state()
 
     def _acting(self, run: Any) -> Any:
         from mopa_rl.models import make_chunk_executor
@@ -278,6 +336,7 @@ class DaggerRun:
             max_steps=self.cfg.max_steps,
             ray_address=self.cfg.ray_address,
             coach=self.cfg.coach,
+            workers=self.cfg.workers,
         )
 
     def _push_weights(self, run: Any, collector: Any, beta: float) -> None:
@@ -298,12 +357,14 @@ class DaggerRun:
         beta = beta_at(cfg, k)
         self._push_weights(run, collector, beta)
         t0 = time.perf_counter()
-        want = cfg.episodes_per_skill * len(self.skills)
         trajectories: list[Any] = []
+        counts = dict.fromkeys(self.skills, 0)
         # One iterator for the whole run: a collector's trajectory iterator does not restart.
         if getattr(self, "_batches", None) is None:
             self._batches = iter(collector)
-        while len(trajectories) < want:
+        # Per skill, not in total: a worker cycling through 4 skills gives each fewer episodes
+        # than one cycling through 3 in the same time.
+        while min(counts.values()) < cfg.episodes_per_skill:
             try:
                 batch = next(self._batches)
             except RuntimeError as err:
@@ -311,7 +372,9 @@ class DaggerRun:
                     f"DAgger iteration {k}: a rollout worker failed (its traceback is printed "
                     f"above); nothing of this iteration was kept, rerun to resume: {err}"
                 ) from err
-            trajectories.extend(split_trajectories(batch))
+            for t in split_trajectories(batch):
+                trajectories.append(t)
+                counts[skill_of(t.instruction, self.skills)] += 1
         seconds = time.perf_counter() - t0
         frames = sum(t.length for t in trajectories)
         it_dir = self.out / f"iter_{k}"

@@ -1,5 +1,6 @@
-"""DAgger end to end on MiniHAB (demos -> tiny imitation checkpoint -> DAgger iterations), resume
-and roll-back of a killed iteration, and the rollout staging rules (no simulator for those)."""
+"""DAgger end to end on MiniHAB (demos -> tiny imitation checkpoint -> DAgger iterations), the
+README's command on the whole SetTable suite, resume and roll-back of a killed iteration, the best
+iteration and early stop, and the rollout staging rules (no simulator for those)."""
 
 from __future__ import annotations
 
@@ -16,10 +17,12 @@ from tensordict import TensorDict
 
 from mopa_rl.envs.minihab.demo_generation import DemoJob, generate_demos
 from mopa_rl.keys import ACTION_KEY, STATE_KEY, image_key
+from mopa_rl.online.best import keep_best
 from mopa_rl.online.collection import Trajectory
-from mopa_rl.online.dagger import DaggerConfig, beta_at, run_dagger
+from mopa_rl.online.dagger import DaggerConfig, DaggerRun, beta_at, run_dagger
 from mopa_rl.online.mixture import BY_EXPERT_KEY, EXPERT_ACTION_KEY
 from mopa_rl.online.rollouts import load_rollouts, stage_rollouts, to_buffer_episode
+from mopa_rl.train.checkpoint import resolve_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 SKILL = "MiniHAB-PickApple-v0"
@@ -256,3 +259,97 @@ def test_dagger_continues_the_checkpoints_weights_moments_and_learning_rate(
     first = reached * WarmupCosine(tc.optim.warmup_steps, tc.train.steps, tc.optim.min_lr_ratio)(0)
     assert run.optimizer.param_groups[0]["lr"] == pytest.approx(first)
     assert run.step == 0
+
+
+@pytest.mark.sim
+@pytest.mark.render
+@pytest.mark.slow
+def test_readme_dagger_command_runs_on_the_whole_suite(
+    imitation_run: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """Pick, Place and Open/Close workers in one collector (their info checks differ); the
+    default worker count cycles several skills per worker on a small machine."""
+    from mopa_rl.envs.minihab import SUITES
+
+    suite = set(SUITES["MiniHAB-SetTable"])
+    run, _ = imitation_run
+    out = tmp_path / "suite"
+    cmd = [
+        sys.executable,
+        "scripts/dagger.py",
+        f"checkpoint={run}",
+        "suite=MiniHAB-SetTable",
+        "iterations=1",
+        f"out={out}",
+        # tiny settings
+        "episodes_per_skill=1",
+        "train_steps=1",
+        "eval_episodes=1",
+        "max_steps=8",
+        "progress=false",
+    ]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert [r["iteration"] for r in summary["iterations"]] == [0, 1]
+    assert set(summary["iterations"][1]["skills"]) == suite
+    collected = json.loads((out / "state.json").read_text())["iterations"][1]["collected"]
+    assert set(collected["per_skill"]) == suite
+    assert all(s["rollouts"] >= 1 for s in collected["per_skill"].values())
+    _, episodes = load_rollouts(out / "iter_1" / "rollouts")
+    assert {e.skill for e in episodes} == suite and all(e.length == 8 for e in episodes)
+    best = summary["best"]
+    assert best["iteration"] in (0, 1) and not summary["stopped_early"]
+    assert (out / "best").resolve() == (out / f"iter_{best['iteration']}" / "checkpoint").resolve()
+    assert f"[dagger] best: iteration {best['iteration']}" in proc.stdout
+
+
+def _report(mean: float, mean_return: float) -> dict:
+    skill = {"mean": mean, "std": 0.0, "runs": [mean], "episodes": 1, "mean_return": mean_return}
+    return {"name": "fake", "mean": mean, "skills": {SKILL: skill}}
+
+
+@pytest.mark.sim
+@pytest.mark.render
+@pytest.mark.slow
+def test_dagger_keeps_the_best_iteration_stops_early_and_resumes_consistently(
+    imitation_run: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Held-out scores by iteration, made up (evaluation is tested elsewhere): success ties at 0,
+    # so the mean return decides; iteration 2 only ties iteration 1, iteration 3 is worse.
+    returns = {0: 1.0, 1: 2.0, 2: 2.0, 3: 1.5}
+    evaluated: list[int] = []
+
+    def fake_evaluate(self: DaggerRun, ckpt: Path, k: int) -> dict:
+        evaluated.append(k)
+        return _report(0.0, returns[k])
+
+    monkeypatch.setattr(DaggerRun, "_evaluate", fake_evaluate)
+    run, _ = imitation_run
+    out = tmp_path / "best"
+    cfg = replace(_config(run, out, 6), patience=2)
+    summary = run_dagger(cfg)
+    assert [r["iteration"] for r in summary["iterations"]] == [0, 1, 2, 3]  # 2 without gain
+    assert summary["stopped_early"] is True
+    assert summary["best"]["iteration"] == 1 and summary["best"]["mean_return"] == 2.0
+    state = json.loads((out / "state.json").read_text())
+    assert state["finished"] == 3 and state["best"] == {
+        k: v for k, v in summary["best"].items() if k != "link"
+    }
+    # Iteration 1's training checkpoint has rotated away (keep_last=2); its kept copy has not.
+    step2 = Path(state["iterations"][1]["checkpoint"])
+    assert step2.name == "step_00000002" and not step2.exists()
+    assert json.loads((out / "best" / "meta.json").read_text())["step"] == 2
+    assert resolve_checkpoint(out / "best") == out / "best"
+    assert [p.parent.name for p in out.glob("iter_*/checkpoint")] == ["iter_1"]
+
+    # A stray kept copy and link the state does not back (what a run killed between keeping a
+    # new best and recording it leaves): the next start links the recorded best again, drops the
+    # stray copy, and with the patience spent runs nothing more.
+    keep_best(out, 3, Path(state["iterations"][3]["checkpoint"]))
+    evaluated.clear()
+    again = run_dagger(cfg)
+    assert evaluated == [] and again["best"]["iteration"] == 1 and again["stopped_early"]
+    assert json.loads((out / "best" / "meta.json").read_text())["step"] == 2
+    assert not (out / "iter_3" / "checkpoint").exists() and not (out / "iter_4").exists()
+    assert json.loads((out / "state.json").read_text())["finished"] == 3
