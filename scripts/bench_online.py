@@ -3,12 +3,17 @@ share of collection time spent in policy inference.
 
     python scripts/bench_online.py                                  # tiny MoPA (random init), RGB
     python scripts/bench_online.py checkpoint=runs/tiny workers=[1,2] frames=600
+    python scripts/bench_online.py suite=MiniHAB-SetTable workers=[2,7] frames=1400   # all skills
+    python scripts/bench_online.py suite=MiniHAB-SetTable workers=[2,7] obs_mode=state beta=1
 
 (1) ``MultiSyncCollector`` (``mopa_rl.online.make_collector``) with the mixture policy at beta=0
 (the learner acts every step: 2 of 4 actions, then replan), each worker one CPU simulation of
-``skill`` with the expert labeller; frames/s after one warm-up batch. (2) The same policy in an
-in-process ``Collector``, with the learner's forward timed: inference share = time inside the
-policy / wall time. Prints a markdown table and writes it (plus JSON) to ``out``.
+``skill`` with the expert labeller; frames/s after one warm-up batch. With ``suite``: one env slot
+per skill of the suite, dealt to ``workers`` worker processes (a worker with several cycles
+through them episode by episode), so ``workers=[2,7]`` compares 2 cycling workers with one per
+skill. (2) Single skill only: the same policy in an in-process ``Collector``, with the learner's
+forward timed: inference share = time inside the policy / wall time. Prints a markdown table and
+writes it (plus JSON) to ``out``.
 """
 
 from __future__ import annotations
@@ -27,6 +32,13 @@ from omegaconf import OmegaConf
 @dataclass
 class BenchOnlineConfig:
     skill: str = "MiniHAB-PickApple-v0"
+    suite: str | None = None
+    """A suite (MiniHAB-SetTable): every skill in one collector, one slot each, instead of
+    ``skill``; ``workers`` then counts worker processes sharing the slots."""
+    obs_mode: str = "rgb"
+    """rgb | state (state has no camera images for MoPA: use beta=1)."""
+    beta: float = 0.0
+    """The expert's share of the mixture (1: the expert acts, MoPA is never called)."""
     checkpoint: str | None = None
     """MoPA checkpoint or run folder (null: the tiny preset at random init)."""
     workers: list[int] = field(default_factory=lambda: [1, 2])
@@ -83,17 +95,22 @@ def _frames_per_s(collector: Any, frames: int) -> tuple[float, int]:
 
 
 def _measure(cfg: BenchOnlineConfig) -> list[dict[str, Any]]:
+    from mopa_rl.envs.minihab import suite_skills
     from mopa_rl.online.collection import make_collector
     from mopa_rl.online.mixture import MixturePolicy
 
+    skills = list(suite_skills(cfg.suite)) if cfg.suite else [cfg.skill]
     rows = []
     for workers in cfg.workers:
-        policy = MixturePolicy(_policy(cfg), beta=0.0)
+        policy = MixturePolicy(_policy(cfg), beta=cfg.beta)
         collector = make_collector(
-            [cfg.skill],
+            skills,
             policy,
             episodes=workers,
-            workers_per_skill=workers,
+            # One slot per skill of a suite; for one skill, one slot per worker.
+            workers_per_skill=1 if cfg.suite else workers,
+            workers=workers,
+            obs_mode=cfg.obs_mode,
             max_steps=cfg.max_steps,
         )
         try:
@@ -104,13 +121,23 @@ def _measure(cfg: BenchOnlineConfig) -> list[dict[str, Any]]:
             {"collector": "MultiSyncCollector", "workers": workers, "frames": n, "fps": fps}
         )
         print(f"[bench_online] {workers} worker(s): {fps:.1f} frames/s", flush=True)
+    if cfg.suite is None:
+        rows.append(_in_process(cfg))
+    return rows
+
+
+def _in_process(cfg: BenchOnlineConfig) -> dict[str, Any]:
+    from mopa_rl.online.collection import make_collector
+    from mopa_rl.online.mixture import MixturePolicy
+
     learner = _policy(cfg)
     timer = _Timed(learner)
     collector = make_collector(
         [cfg.skill],
-        MixturePolicy(learner, beta=0.0),
+        MixturePolicy(learner, beta=cfg.beta),
         episodes=1,
         kind="single",
+        obs_mode=cfg.obs_mode,
         max_steps=cfg.max_steps,
     )
     try:
@@ -119,32 +146,37 @@ def _measure(cfg: BenchOnlineConfig) -> list[dict[str, Any]]:
         share = timer.seconds / (time.perf_counter() - t0)
     finally:
         collector.shutdown()
-    rows.append(
-        {
-            "collector": "Collector (in-process)",
-            "workers": 0,
-            "frames": n,
-            "fps": fps,
-            "inference_share": share,
-        }
-    )
     print(
         f"[bench_online] in-process: {fps:.1f} frames/s, inference {100 * share:.0f}%", flush=True
     )
-    return rows
+    return {
+        "collector": "Collector (in-process)",
+        "workers": 0,
+        "frames": n,
+        "fps": fps,
+        "inference_share": share,
+    }
 
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="bench_online")
 def main(cfg: Any) -> None:
+    from mopa_rl.online.collection import usable_cpus
+
     bench: BenchOnlineConfig = OmegaConf.to_object(cfg)
     out = Path(bench.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = _measure(bench)
-    base = next((r["fps"] for r in rows if r["workers"] == 1), None)
+    base_workers = min(bench.workers)
+    base = next((r["fps"] for r in rows if r["workers"] == base_workers), None)
+    acting = (
+        "the expert" if bench.beta >= 1 else f"MoPA ({bench.checkpoint or 'tiny, random init'})"
+    )
+    where = f"{bench.suite} (one slot per skill)" if bench.suite else bench.skill
     lines = [
-        f"MoPA in the loop ({bench.checkpoint or 'tiny, random init'}), {bench.skill}, RGB, CPU:",
+        f"{acting} acting (beta={bench.beta}), {where}, {bench.obs_mode}, CPU "
+        f"({usable_cpus()} usable cores):",
         "",
-        "| collector | workers | frames/s | vs 1 worker | inference share |",
+        f"| collector | workers | frames/s | vs {base_workers} worker(s) | inference share |",
         "|---|---|---|---|---|",
     ]
     for r in rows:
