@@ -34,6 +34,8 @@ class NavConfig:
     arrive_yaw: float = 0.05
     reverse_speed: float = 0.25  # backing up to retry a corridor entered too far to the side
     corridor_heading: float = 1.2  # entered facing further off than this, the corridor is left
+    #: Drive backwards to the approach point where that saves turning (see :func:`drive_to`).
+    reverse: bool = False
     v_full_scale: float = 1.0  # base action 1 = this forward speed (ManiSkill's Fetch: 1 m/s)
     w_full_scale: float = 3.14  # base action 1 = this yaw rate (ManiSkill's Fetch: 3.14 rad/s)
 
@@ -72,10 +74,15 @@ def _follow_corridor(
     remaining = -along
     predicted = lateral + max(remaining, 0.0) * float(np.tan(np.clip(yaw_rel, -1.2, 1.2)))
     cramped = remaining < 0.1 + 3.0 * abs(lateral)
+    # The heading that aims at the centre line a lookahead ahead: driving forward, the base
+    # steers toward it; backing up, it turns toward it too, so that the next forward stretch
+    # starts out already steering the offset away. (Turning straight while backing undid the
+    # forward stretch's steering: back and forth 0.1 m at a time, for 100 steps and more.)
+    aim = float(np.arctan2(-lateral, max(cfg.lookahead, remaining)))
     if abs(lateral) >= cfg.arrive_lateral and abs(predicted) >= cfg.arrive_lateral and cramped:
-        err = -yaw_rel
+        err = float(wrap_angle(aim - yaw_rel))
         return BaseCommand(*_command(-cfg.reverse_speed, cfg.k_w * err, cfg), False, err, distance)
-    err = float(wrap_angle(np.arctan2(-lateral, max(cfg.lookahead, remaining)) - yaw_rel))
+    err = float(wrap_angle(aim - yaw_rel))
     v = 0.0 if abs(err) > cfg.turn_in_place else _speed(remaining, cfg) * np.cos(err)
     return BaseCommand(*_command(v, cfg.k_w * err, cfg), False, err, distance)
 
@@ -109,9 +116,27 @@ def drive_to(base: np.ndarray, stand: np.ndarray, cfg: NavConfig = NavConfig()) 
     d = float(np.linalg.norm(to_target))
     if d < 0.1:  # at the approach point: face down the corridor
         return BaseCommand(*_command(0.0, cfg.k_w * yaw_err, cfg), False, yaw_err, distance)
-    err = float(wrap_angle(np.arctan2(to_target[1], to_target[0]) - base[2]))
-    v = 0.0 if abs(err) > cfg.turn_in_place else _speed(d, cfg) * np.cos(err)
+    bearing = float(np.arctan2(to_target[1], to_target[0]))
+    err = float(wrap_angle(bearing - base[2]))
+    sign = 1.0
+    if cfg.reverse and _backing_turns_less(base[2], bearing, float(stand[2])):
+        sign, err = -1.0, float(wrap_angle(bearing + np.pi - base[2]))
+    v = 0.0 if abs(err) > cfg.turn_in_place else sign * _speed(d, cfg) * np.cos(err)
     return BaseCommand(*_command(v, cfg.k_w * err, cfg), False, err, distance)
+
+
+def _backing_turns_less(yaw: float, bearing: float, final: float, margin: float = 0.3) -> bool:
+    """Whether backing up along ``bearing`` (the direction to the approach point) needs less
+    turning than driving forward along it: first to line up, then at the approach point to face
+    down the corridor (``final``). E.g. a start between the stand pose and the fixture, facing
+    it, backs straight out instead of turning round twice. ``margin`` (rad) keeps the choice from
+    flipping while the base turns; along the way to the point the bearing does not change.
+    """
+
+    def turns(heading: float) -> float:
+        return abs(float(wrap_angle(heading - yaw))) + abs(float(wrap_angle(final - heading)))
+
+    return turns(bearing + np.pi) < turns(bearing) - margin
 
 
 @dataclass(frozen=True)
