@@ -36,3 +36,4 @@ decoder:                   # our choice (the paper gives no sizes): ~300M parame
   num_heads: 12
   mlp_ratio: 4.0
   skip_final_query_update: true
+  state_encoder: linear     # E_s^k: linear | mlp (two layers, 4 x width hidden)

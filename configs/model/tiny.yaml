@@ -56,3 +56,4 @@ decoder:
   num_heads: 4
   mlp_ratio: 4.0
   skip_final_query_update: true
+  state_encoder: linear     # E_s^k: linear | mlp (two layers, 4 x width hidden)

@@ -39,6 +39,13 @@ class ActionEncoder(nn.Module):
         return self.mix(torch.cat([a, t], dim=-1)) + self.pos
 
 
+def _state_encoder(kind: str, state_dim: int, width: int) -> nn.Module:
+    """``E_s^k``: normalized state ``(B, d_s)`` -> ``(B, W)``."""
+    if kind == "linear":
+        return nn.Linear(state_dim, width)
+    return nn.Sequential(nn.Linear(state_dim, 4 * width), nn.SiLU(), nn.Linear(4 * width, width))
+
+
 def _projector(in_dim: int, width: int) -> nn.Module:
     """``Phi^q``: VLM width -> decoder width (two-layer MLP, as VLM connectors usually are)."""
     return nn.Sequential(
@@ -74,7 +81,9 @@ class Perception2Action(nn.Module):
         self.chunk_size = chunk_size
         dims = {"man": d_man, "mob": d_mob}
         self.phi = nn.ModuleDict({k: _projector(vlm_width, w) for k in BRANCHES})
-        self.state_enc = nn.ModuleDict({k: nn.Linear(state_dim, w) for k in BRANCHES})
+        self.state_enc = nn.ModuleDict(
+            {k: _state_encoder(cfg.state_encoder, state_dim, w) for k in BRANCHES}
+        )
         self.state_type = nn.ParameterDict(
             {k: nn.Parameter(torch.randn(w) * 0.02) for k in BRANCHES}
         )

@@ -112,8 +112,16 @@ class DecoderConfig:
     #: the last block's query-stream outputs reach no velocity head, so by default that block
     #: computes only their keys/values (no dead weights: DDP needs every parameter used).
     skip_final_query_update: bool = True
+    #: ``E_s^k``, the branch state encoders: ``linear`` (one layer) or ``mlp`` (two layers with
+    #: a ``4 x width`` hidden layer): the state carries the precise geometry (gripper and object
+    #: poses) the arm's corrections are computed from.
+    state_encoder: str = "linear"
 
     def __post_init__(self) -> None:
+        if self.state_encoder not in ("linear", "mlp"):
+            raise ValueError(
+                f"decoder.state_encoder must be 'linear' or 'mlp', got {self.state_encoder!r}"
+            )
         if self.width % self.num_heads:
             raise ValueError(
                 f"decoder.width ({self.width}) must be divisible by decoder.num_heads ({self.num_heads})"

@@ -187,3 +187,22 @@ def test_bfloat16_networks_keep_float32_statistics_and_outputs(
     assert torch.isfinite(loss) and loss.dtype == torch.float32
     with torch.no_grad():
         assert policy.sample_chunk(batch_factory(2, chunk=False)).dtype == torch.float32
+
+
+def test_mlp_state_encoder_is_an_option(config_factory, batch_factory) -> None:
+    from mopa_rl.models import DecoderConfig
+
+    torch.manual_seed(0)
+    policy = make_policy(config_factory(decoder=DecoderConfig(state_encoder="mlp")))
+    names = [n for n, _ in policy.named_parameters() if n.startswith("action_head.state_enc.man")]
+    assert names == [
+        f"action_head.state_enc.man.{i}.{p}" for i in (0, 2) for p in ("weight", "bias")
+    ]
+    td = batch_factory(2, chunk=False)
+    with torch.no_grad():
+        a = policy.sample_chunk(td, torch.Generator().manual_seed(0))
+        td["observation", "state"] += 1.0
+        b = policy.sample_chunk(td, torch.Generator().manual_seed(0))
+    assert a.shape == (2, 4, 11) and not torch.allclose(a, b)  # the state reaches the actions
+    with pytest.raises(ValueError, match="state_encoder must be"):
+        DecoderConfig(state_encoder="cnn")
