@@ -5,8 +5,9 @@ position, whether the fingers are closed on the handle, where the gripper is rel
 whether the base stands where the handle can be reached. So the policy labels any state (DAgger).
 
 1. *Reach*: drive to the stand pose for the joint's current position (:meth:`DrawerSpec.stand` /
-   :meth:`DoorSpec.stand`), the arm pre-shaped in the standing frame; then come down on the bar
-   along the grip's steep approach axis and close the fingers.
+   :meth:`DoorSpec.stand`), backing out first where the base starts nearer the fixture than that,
+   the arm pre-shaped in the standing frame (at rest while nearer) and the torso at the grip's
+   height; then come in on the bar along the grip's approach axis and close the fingers.
 2. *Move*: holding the handle, the base tracks the stand pose of a joint position a little ahead
    of the current one (:func:`~.experts_nav.track_pose`) and the arm the handle position there.
    For the drawer the base backs straight away from the counter (or drives in to close it); for
@@ -39,8 +40,11 @@ _ZONE = 0.12  # an engaged gripper keeps the base still this close (m, rad) to t
 _EMPTY = 0.0025  # fingers below this closed on nothing
 _TIPS = 0.05  # the fingertips reach the bar when less than this is left to go along the approach
 _LINED_UP = 0.015  # sideways error (m) with which the fingers pass the bar (2.4 cm clearance)
-#: Faster than Pick/Place's defaults: the pull and the return to rest leave less time for driving.
-_NAV = NavConfig()
+_AHEAD = 0.08  # m: a base this far ahead of its stand pose keeps the arm at rest
+_ASIDE = 0.03  # m: this far to the side of the bar, the fingers back out before moving over
+#: Unlike Pick/Place, the base may back up to its approach point: the start box lies in front of
+#: the handle, often nearer to it than the stand pose, facing it.
+_NAV = NavConfig(reverse=True)
 _SEARCH = [0.0, *(d for k in range(1, 12) for d in (-0.02 * k, 0.02 * k))]
 _BACK_OFF = 0.15  # normalized base speed backing up while the fingers leave the bar
 _MAX_LAG = 0.12  # the arm stops leading the joint once the base lags this far (m, see _move)
@@ -138,11 +142,21 @@ def _approach_axis(spec: DrawerSpec | DoorSpec, q: float) -> np.ndarray:
     return np.array([math.cos(p) * inward[0], math.cos(p) * inward[1], -math.sin(p)])
 
 
+def _torso(spec: DrawerSpec | DoorSpec) -> float:
+    """The torso height the grip works at."""
+    return TORSO_REST if spec.grip.torso is None else spec.grip.torso
+
+
 def _fine(
-    phase: str, arm: np.ndarray, gripper: float, base: tuple[float, float] = (0.0, 0.0)
+    phase: str,
+    arm: np.ndarray,
+    gripper: float,
+    spec: DrawerSpec | DoorSpec,
+    base: tuple[float, float] = (0.0, 0.0),
 ) -> Decision:
-    """A decision near the handle: the arm joints move in step (straight Cartesian moves)."""
-    return Decision(phase, arm, gripper, base, coordinated=True)
+    """A decision near the handle: the arm joints move in step (straight Cartesian moves), the
+    torso at the grip's height."""
+    return Decision(phase, arm, gripper, base, coordinated=True, torso=_torso(spec))
 
 
 def _lag(
@@ -205,7 +219,7 @@ class FurniturePolicy:
         g = spec.grip
         for change in _SEARCH:
             xy = pan + radial * max(r + change, 0.05) / max(r, 1e-9)
-            sol = self.arm.ik.solve(np.array([*xy, local[2]]), TORSO_REST, g.roll, g.pitch)
+            sol = self.arm.ik.solve(np.array([*xy, local[2]]), _torso(spec), g.roll, g.pitch)
             if sol is not None:
                 return sol.q
         return ARM_REST
@@ -231,10 +245,15 @@ class FurniturePolicy:
         pre = h.point - spec.grip.pre * h.a
         if not self._in_zone(s, stand, h):
             nav = drive_to(s.base, stand, _NAV)
-            if abs(nav.heading_error) > _PRESHAPE_HEADING and nav.distance > 0.6:
+            turning = abs(nav.heading_error) > _PRESHAPE_HEADING and nav.distance > 0.6
+            # Nearer the fixture than the stand pose (backing out), an arm pre-shaped in the
+            # standing frame would reach past the handle, into the door or the counter.
+            ahead = float((s.base[:2] - stand[:2]) @ [math.cos(stand[2]), math.sin(stand[2])])
+            if turning or ahead > _AHEAD:
                 return Decision("turn", ARM_REST, open_, (nav.forward, nav.yaw))
             frame = Frame(np.array([stand[0], stand[1], s.base_z]), float(stand[2]))
-            return Decision("drive", self._ik(frame, pre, spec), open_, (nav.forward, nav.yaw))
+            arm_q = self._ik(frame, pre, spec)
+            return Decision("drive", arm_q, open_, (nav.forward, nav.yaw), torso=_torso(spec))
         return self._grasp(s, spec, h, pre, open_)
 
     @staticmethod
@@ -260,20 +279,33 @@ class FurniturePolicy:
         frame = s.frame
         if s.finger < spec.grip.opening - 0.01:  # closing, or closed on nothing
             if s.finger > _EMPTY and abs(h.across) < 0.025 and abs(h.depth) < 0.025:
-                return _fine("close", self._hold(frame, h.point, s, spec), GRIPPER_CLOSE)
-            return _fine("reopen", self._hold(frame, pre, s, spec), open_)
+                return _fine("close", self._hold(frame, h.point, s, spec), GRIPPER_CLOSE, spec)
+            return _fine(
+                "reopen", self._hold(frame, self._clear(s, spec, h, pre), s, spec), open_, spec
+            )
         on_bar = abs(h.along) < spec.handle.half_length - 0.04 and h.depth > -0.02
         if not (on_bar and abs(h.across) < 0.04):
-            return _fine("pregrasp", self._ik(frame, pre, spec), open_)
+            return _fine(
+                "pregrasp", self._ik(frame, self._clear(s, spec, h, pre), spec), open_, spec
+            )
         if abs(h.across) < _LINED_UP and abs(h.depth) < 0.012:
-            return _fine("close", self._hold(frame, h.point, s, spec), GRIPPER_CLOSE)
+            return _fine("close", self._hold(frame, h.point, s, spec), GRIPPER_CLOSE, spec)
         # A point on the approach line a few centimetres further in, but no deeper than where the
         # fingertips reach the bar until the sideways error is small: a smooth law (no switching
         # between targets, which the lagging arm would turn into a sideways wobble).
         misaligned = float(np.clip((abs(h.across) - 0.006) / (_LINED_UP - 0.006), 0.0, 1.0))
         depth = max(h.depth - 0.04, misaligned * (_TIPS + 0.015))
         phase = "advance" if misaligned < 1.0 else "line up"
-        return _fine(phase, self._ik(frame, h.point - depth * h.a, spec), open_)
+        return _fine(phase, self._ik(frame, h.point - depth * h.a, spec), open_, spec)
+
+    @staticmethod
+    def _clear(s: Snapshot, spec: DrawerSpec | DoorSpec, h: _Handle, pre: np.ndarray) -> np.ndarray:
+        """Where the gripper goes to reach the pre-grasp ``pre`` without sweeping a finger across
+        the bar: with the fingertips already as deep as the bar and off to its side (the base
+        stopped a little turned, say), straight back out along the approach axis first."""
+        if h.depth < spec.grip.pre - 0.025 and abs(h.across) > _ASIDE:
+            return h.point - spec.grip.pre * h.a + h.across * h.c + h.along * h.b
+        return pre
 
     def _move(self, s: Snapshot, spec: DrawerSpec | DoorSpec, plan: Plan, h: _Handle) -> Decision:
         """Holding: the arm leads the handle along the joint; the base moves with it.
@@ -296,7 +328,7 @@ class FurniturePolicy:
         arm_q = self._ik(s.frame, target, spec)
         base = track_pose(s.base, here, _stand_rate(spec, s.joint, rate))
         phase = "pull" if plan.sign > 0 else "push"
-        return _fine(phase, arm_q, GRIPPER_CLOSE, base)
+        return _fine(phase, arm_q, GRIPPER_CLOSE, spec, base)
 
     def _let_go(self, s: Snapshot, spec: DrawerSpec | DoorSpec, h: _Handle) -> Decision:
         """Past the goal: base still; open, back off along the approach axis, then rest."""
@@ -304,12 +336,12 @@ class FurniturePolicy:
         frame = s.frame
         near = abs(h.across) < 0.05 and -0.05 < h.depth < _TIPS - 0.01
         if near and s.finger < spec.grip.opening - 0.012:
-            return _fine("release", self._ik(frame, s.tcp, spec), open_)
+            return _fine("release", self._ik(frame, s.tcp, spec), open_, spec)
         if near:
             # Fingertips still around the bar: back straight out along the approach axis. The
             # base backs up slowly meanwhile: the arm alone may lack the reach (the fridge's
             # high grasp leaves it 0.84 to 1.04 m), and the target, a fixed point in the world,
             # has the arm make up for where the base's heading takes the gripper.
             back = h.point - (_TIPS + 0.025) * h.a + h.across * h.c + h.along * h.b
-            return _fine("withdraw", self._ik(frame, back, spec), open_, (-_BACK_OFF, 0.0))
+            return _fine("withdraw", self._ik(frame, back, spec), open_, spec, (-_BACK_OFF, 0.0))
         return Decision("rest", ARM_REST, open_)

@@ -16,7 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .experts_arm import ARM_REST, GRIPPER_CLOSE, GRIPPER_OPEN, ArmTargets, Frame, joint_action
+from .experts_arm import (
+    ARM_REST,
+    GRIPPER_CLOSE,
+    GRIPPER_OPEN,
+    TORSO_REST,
+    ArmTargets,
+    Frame,
+    joint_action,
+)
 from .experts_nav import NavConfig, drive_to
 from .experts_state import Snapshot
 from .grasps import (
@@ -48,18 +56,19 @@ _COACH_LATERAL = 0.12  # coach: the base counts as standing this far (m) to the 
 @dataclass(frozen=True)
 class Decision:
     """One step's choice: a phase name (for logs and tests), arm joint targets ``(7,)``, the
-    gripper target (+1 open, -1 squeeze), the base command ``(forward, yaw)`` and whether the arm
-    joints move in step (:func:`~.experts_arm.joint_action`)."""
+    gripper target (+1 open, -1 squeeze), the base command ``(forward, yaw)``, whether the arm
+    joints move in step (:func:`~.experts_arm.joint_action`) and the torso height target."""
 
     phase: str
     arm: np.ndarray
     gripper: float
     base: tuple[float, float] = (0.0, 0.0)
     coordinated: bool = False
+    torso: float = TORSO_REST
 
     def action(self, s: Snapshot) -> np.ndarray:
         """The 11-D action ``[arm 7, gripper, torso, base forward, base yaw]`` in [-1, 1]."""
-        arm, torso = joint_action(s.qpos, self.arm, coordinated=self.coordinated)
+        arm, torso = joint_action(s.qpos, self.arm, self.torso, coordinated=self.coordinated)
         return np.array([*arm, self.gripper, torso, *self.base], dtype=np.float32)
 
 

@@ -67,6 +67,9 @@ class Grip:
         roll: wrist roll; the closing axis must cross the bar.
         opening: finger target (m, each) when open around the bar.
         pre: the pre-grasp stands this far back from the bar along the approach axis.
+        torso: torso height (m) while reaching and holding; ``None``: the resting height. The
+            torso moves about 4 cm per step, five times faster than the arm's joints turn, so
+            setting it is nearly free where it brings the arm's joints nearer rest.
     """
 
     reach: float
@@ -74,6 +77,7 @@ class Grip:
     roll: float
     opening: float
     pre: float = 0.10
+    torso: float | None = None
 
 
 @dataclass(frozen=True)
@@ -163,10 +167,14 @@ class DoorSpec:
     handle_z: float = 1.3
     handle: HandleSpec = HandleSpec(radius=0.012, half_length=0.24, standoff=0.055)
     # Roll 0: the closing axis is horizontal, across the upright bar. An upright bar continues
-    # above the grasp point, where a steeply pitched gripper has its palm: at most ~0.3 rad. A
-    # high grasp keeps the wrist nearest its resting flex (about 2 rad of return to rest); there
-    # the arm reaches 0.84 to 1.04 m, so the pre-grasp is close (the open fingers leave 3.8 cm).
-    grip: Grip = Grip(reach=0.94, pitch=0.28, roll=0.0, opening=0.05, pre=0.07)
+    # above the grasp point, toward the palm (its face 3.2 cm behind the pad centre, 4 cm either
+    # side of it): the bar passes above the palm up to a pitch of about 0.5 rad; 0.45 leaves
+    # 1.4 cm. The wrist flex, the joint furthest from rest, follows the pitch; lowering the torso
+    # to 0.3 m raises the forearm toward the handle and bends the wrist further still: 1.44 rad
+    # from rest (return to rest about 35 steps) instead of 2.0 rad (50 steps) with pitch 0.28 at
+    # the resting torso. The arm then reaches 0.85 to 0.98 m, so the pre-grasp is close (the open
+    # fingers leave 3.8 cm).
+    grip: Grip = Grip(reach=0.91, pitch=0.45, roll=0.0, opening=0.05, pre=0.07, torso=0.3)
     height: float = FRIDGE_SLOT.height
     damping: float = 6.0  # N m s / rad
     friction: float = 0.05

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 from tensordict.nn import TensorDictModuleBase
@@ -155,3 +156,77 @@ def test_collector_envs_label_with_the_coach_when_asked() -> None:
         torch.testing.assert_close(label, make_expert(base, coach=coach).actions())
         assert (label[0, 9] < 0) != coach  # the exact expert backs up, the coach does not
         env.close()
+
+
+def _unicycle(base: np.ndarray, stand: np.ndarray, cfg, steps: int) -> int | None:
+    """Drive a kinematic base (speeds reach the command with a lag of a few steps, as Fetch's)
+    with :func:`drive_to`; the step it arrives at, or ``None``."""
+    from mopa_rl.envs.minihab.experts_nav import drive_to
+
+    pose, v, w = np.array(base, dtype=np.float64), 0.0, 0.0
+    for t in range(steps):
+        cmd = drive_to(pose, stand, cfg)
+        if cmd.arrived:
+            return t
+        v += 0.4 * (cmd.forward * cfg.v_full_scale - v)
+        w += 0.4 * (cmd.yaw * cfg.w_full_scale - w)
+        pose += 0.05 * np.array([v * np.cos(pose[2]), v * np.sin(pose[2]), w])
+    return None
+
+
+def _in_stand_frame(stand: np.ndarray, along: float, lateral: float, yaw: float) -> np.ndarray:
+    c, s = np.cos(stand[2]), np.sin(stand[2])
+    xy = stand[:2] + along * np.array([c, s]) + lateral * np.array([-s, c])
+    return np.array([*xy, stand[2] + yaw])
+
+
+def test_corridor_follower_fixes_a_sideways_offset_without_shuttling() -> None:
+    """6 cm to the side, 0.22 m short of the stand pose: it backed up and drove in 0.1 m at a
+    time, undoing its own steering, for 100 steps (Open Fridge seed 1000000024)."""
+    from mopa_rl.envs.minihab.experts_nav import NavConfig
+    from mopa_rl.envs.minihab.furniture import FRIDGE
+
+    stand = FRIDGE.stand(0.0)
+    for lateral in (-0.065, 0.065, -0.1):
+        arrived = _unicycle(_in_stand_frame(stand, -0.22, lateral, 0.0), stand, NavConfig(), 200)
+        assert arrived is not None and arrived < 60, (lateral, arrived)
+
+
+def test_furniture_base_backs_out_instead_of_turning_round() -> None:
+    """Between the stand pose and the fixture, facing it (the Open/Close start box): the
+    furniture experts back straight out to the approach point; Pick/Place keep turning round."""
+    from mopa_rl.envs.minihab.experts_nav import NavConfig, drive_to
+    from mopa_rl.envs.minihab.furniture import DRAWER
+
+    stand = DRAWER.stand(0.0)
+    base = _in_stand_frame(stand, 0.3, 0.02, 0.1)
+    backs = drive_to(base, stand, NavConfig(reverse=True))
+    assert backs.forward < 0 and abs(backs.heading_error) < 0.2, backs
+    turns = drive_to(base, stand, NavConfig())
+    assert turns.forward == 0 and abs(turns.yaw) > 0.5, turns
+    forward = _unicycle(base, stand, NavConfig(), 300)
+    backwards = _unicycle(base, stand, NavConfig(reverse=True), 300)
+    assert backwards is not None and forward is not None and backwards < forward - 20
+
+
+def test_fridge_grip_keeps_the_arm_near_rest() -> None:
+    """The fridge grip (torso lowered, a steeper approach) leaves every arm joint within 1.5 rad
+    of rest (the wrist flex was 2.0 rad away: 50 steps back to rest), with 4 cm of reach to
+    spare either way along the approach."""
+    from mopa_rl.envs.minihab.experts_arm import ARM_REST, Frame
+    from mopa_rl.envs.minihab.experts_furniture import FurniturePolicy
+    from mopa_rl.envs.minihab.furniture import FRIDGE
+
+    ik = FurniturePolicy().arm.ik
+    g = FRIDGE.grip
+    stand = FRIDGE.stand(0.0)
+    frame = Frame(np.array([stand[0], stand[1], 0.0]), float(stand[2]))
+    inward = -FRIDGE.pull_direction(0.0)
+    axis = np.array([np.cos(g.pitch) * inward[0], np.cos(g.pitch) * inward[1], -np.sin(g.pitch)])
+    for shift in (-0.04, 0.0, 0.04):
+        target = frame.to_local(FRIDGE.handle_closed + shift * axis)
+        sol = ik.solve(target, g.torso, g.roll, g.pitch)
+        assert sol is not None, shift
+        if shift == 0.0:
+            away = np.abs((sol.q - ARM_REST + np.pi) % (2 * np.pi) - np.pi)
+            assert away.max() < 1.5, away
