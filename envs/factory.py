@@ -86,6 +86,7 @@ def make_env(
     seed: int | None = None,
     seed_range: tuple[int, int] | None = None,
     info_keys: Mapping[str, torch.dtype] | None = None,
+    render_on_demand: bool = False,
     **gym_kwargs: Any,
 ) -> ManiSkillEnv:
     """Build a TorchRL env (:class:`ManiSkillEnv`) for a ManiSkill, MiniHAB or MS-HAB task.
@@ -110,6 +111,8 @@ def make_env(
             entries the task does not report filled with "not applicable" values, so envs of
             different tasks stack (MiniHAB: ``mopa_rl.envs.minihab.info_keys.info_keys_for``);
             ``None``: the task's own (see :class:`ManiSkillEnv`).
+        render_on_demand: skip the cameras on steps whose input has ``"observe_next"`` False
+            (:func:`mopa_rl.models.make_chunk_executor` sets it between replans).
         gym_kwargs: forwarded to ``gym.make``.
 
     Raises:
@@ -174,6 +177,7 @@ def make_env(
         ignore_terminations=ignore_terminations,
         seed_range=seed_range,
         info_keys=info_keys,
+        render_on_demand=render_on_demand,
     )
     if seed is not None:
         env.set_seed(seed)

@@ -12,6 +12,9 @@ then the specs disagree with the data. :class:`ManiSkillEnv` is a dedicated wrap
   collector: entries the task does not report hold :data:`INFO_FILLERS`);
 - actions are the embodiment's whole-body vector in ``[-1, 1]`` (Fetch: 11-D), expanded to the
   controller's native vector (Fetch: 13-D ``pd_joint_delta_pos`` with the head held still);
+- cameras on demand (``render_on_demand=True``): a step whose input says ``"observe_next"`` is
+  False (nobody will read the observation it returns, e.g. the chunk executor between replans)
+  skips rendering; its images are all zeros. Simulation, rewards and checks are unchanged;
 - every episode has a recorded seed (``"episode_seed"``): ``env.reset(seed=s)`` replays it. Seeds
   come from a generator that :meth:`set_seed` seeds, or from ``reset(seed=...)`` (a keyword, not a
   tensordict entry: TorchRL's batched envs pass the previous step's data into ``reset``, which
@@ -31,6 +34,7 @@ from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs import EnvBase
 
 from mopa_rl.embodiment import Embodiment
+from mopa_rl.keys import OBSERVE_NEXT_KEY
 
 from .observations import StateComposer, StateLayout, camera_frames
 
@@ -57,6 +61,8 @@ class ManiSkillEnv(EnvBase):
         instruction: language instruction; a string for all sub-envs, a sequence of ``num_envs``
             strings, or ``None`` to read ``gym_env.unwrapped.instruction``.
         ignore_terminations: end episodes only by truncation (``success``/``fail`` still reported).
+        render_on_demand: skip rendering the cameras on steps whose input has ``"observe_next"``
+            False (see :data:`mopa_rl.keys.OBSERVE_NEXT_KEY`); their images are zeros.
         seed_range: ``(low, high)``: episode seeds drawn by the env (``set_seed``) lie in
             ``[low, high)``, e.g. a split of :mod:`mopa_rl.splits` so that online rollouts never
             replay a demonstration or evaluation episode. Default: all of ``[0, 2**31)``.
@@ -86,6 +92,7 @@ class ManiSkillEnv(EnvBase):
         ignore_terminations: bool = False,
         seed_range: tuple[int, int] | None = None,
         info_keys: Mapping[str, torch.dtype] | None = None,
+        render_on_demand: bool = False,
     ) -> None:
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {sorted(OBS_MODES)}, got {obs_mode!r}")
@@ -126,6 +133,9 @@ class ManiSkillEnv(EnvBase):
         }
         self._has_fail = "fail" in info
         self._no_fail = torch.zeros(num_envs, dtype=torch.bool, device=device)
+        # What an output says about the step after it: render, unless the actor says otherwise.
+        self._observe_default = torch.ones(num_envs, 1, dtype=torch.bool, device=device)
+        self.render_on_demand = render_on_demand and obs_mode != "state"
         self._make_specs(obs_shapes)
         self._seed_rng = np.random.default_rng()
         low, high = seed_range if seed_range is not None else (0, 2**31)
@@ -259,6 +269,8 @@ class ManiSkillEnv(EnvBase):
         self.done_spec = Composite(
             done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=B
         )
+        if self.render_on_demand:  # an input of every step (so batched envs pass it on)
+            self.state_spec = Composite({OBSERVE_NEXT_KEY: flag.clone()}, shape=B)
 
     # -- EnvBase API --------------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
@@ -292,10 +304,28 @@ class ManiSkillEnv(EnvBase):
             obs, info, done=zeros, terminated=zeros.clone(), truncated=zeros.clone()
         )
 
+    def _skips_render(self, tensordict: TensorDictBase) -> bool:
+        """True when no sub-env will read the next observation (``"observe_next"`` all False)."""
+        if not self.render_on_demand:
+            return False
+        wanted = tensordict.get(OBSERVE_NEXT_KEY, None)
+        return wanted is not None and not bool(wanted.any())
+
+    def _step_without_cameras(self, robot_action: torch.Tensor) -> tuple:
+        """One ManiSkill step whose observation leaves the sensors out: its obs mode is switched
+        to the state's for this call only (ManiSkill renders inside ``get_obs``)."""
+        mode = self._base._obs_mode
+        self._base._obs_mode = "state_dict"
+        try:
+            return self._env.step(robot_action)
+        finally:
+            self._base._obs_mode = mode
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = self._checked_action(tensordict.get("action", None))
         robot_action = self.embodiment.to_robot_action(action.clamp(-1.0, 1.0))
-        obs, reward, terminated, truncated, info = self._env.step(robot_action)
+        step = self._step_without_cameras if self._skips_render(tensordict) else self._env.step
+        obs, reward, terminated, truncated, info = step(robot_action)
         B, dev = self.batch_size, self.device
         terminated = _as_flag(terminated, B, dev)
         if self.ignore_terminations:
@@ -372,15 +402,15 @@ class ManiSkillEnv(EnvBase):
         new = TensorDict._new_unsafe
         observation = {"state": self._state(obs).to(dev)}
         if self.obs_mode != "state":
-            sensors = obs["sensor_data"]
+            sensors = obs.get("sensor_data")  # None: a step that skipped rendering
             observation["image"] = new(
-                {c: camera_frames(sensors, c, "rgb").to(dev) for c in self.cameras},
+                {c: self._frames(sensors, c, "rgb") for c in self.cameras},
                 batch_size=B,
                 device=dev,
             )
             if self.obs_mode == "rgbd":
                 observation["depth"] = new(
-                    {c: camera_frames(sensors, c, "depth").to(dev) for c in self.cameras},
+                    {c: self._frames(sensors, c, "depth") for c in self.cameras},
                     batch_size=B,
                     device=dev,
                 )
@@ -402,10 +432,21 @@ class ManiSkillEnv(EnvBase):
                 ),
                 "language_instruction": self._instruction,
                 **extra,
+                **(
+                    {OBSERVE_NEXT_KEY: self._observe_default.clone()}
+                    if self.render_on_demand
+                    else {}
+                ),
             },
             batch_size=B,
             device=dev,
         )
+
+    def _frames(self, sensors: Mapping[str, Any] | None, cam: str, kind: str) -> torch.Tensor:
+        if sensors is not None:
+            return camera_frames(sensors, cam, kind).to(self.device)
+        spec = self.observation_spec["observation", "image" if kind == "rgb" else "depth", cam]
+        return torch.zeros(spec.shape, dtype=spec.dtype, device=self.device)
 
 
 # -- module helpers ---------------------------------------------------------------------------

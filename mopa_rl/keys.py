@@ -31,6 +31,7 @@ __all__ = [
     "INFO_KEY",
     "INSTRUCTION_KEY",
     "OBSERVATION_KEY",
+    "OBSERVE_NEXT_KEY",
     "REWARD_KEY",
     "STATE_KEY",
     "SUCCESS_KEY",
@@ -50,6 +51,11 @@ FAIL_KEY: NestedKey = "fail"
 INFO_KEY: NestedKey = "info"
 #: The seed of the current episode ``int64 (B,)``: resetting with it replays the episode.
 EPISODE_SEED_KEY: NestedKey = "episode_seed"
+
+#: ``bool (B, 1)``, set by whoever acts: whether the observation the next env step returns will be
+#: read. ``False`` lets an env made with ``render_on_demand=True`` skip rendering its cameras for
+#: that step (the chunk executor knows: it reads the observation only when it replans).
+OBSERVE_NEXT_KEY: NestedKey = "observe_next"
 
 REWARD_KEY: NestedKey = "reward"
 DONE_KEY: NestedKey = "done"

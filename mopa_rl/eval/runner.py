@@ -10,7 +10,8 @@ evaluation is reproducible end to end.
 Episodes are spread over worker processes (one CPU simulation each); each worker loads the policy
 once from the checkpoint directory. The cameras are rendered only where something reads them: a
 policy that reads no image (the state-only baseline) and the privileged experts run in state
-mode unless the episode is filmed.
+mode unless the episode is filmed, and a camera policy's env renders only the observations the
+chunk executor replans from (``render_on_demand``; filmed episodes render every step).
 
 Every success check the task reports is followed through each episode (:mod:`.breakdown`), so the
 report says where episodes fail, not only how often.
@@ -139,12 +140,14 @@ def run_episodes(
     video_dir: str | Path | None = None,
     obs_mode: str | None = None,
     assist: PolicySpec | None = None,
+    render_on_demand: bool = True,
 ) -> list[EpisodeResult]:
     """Run ``episodes`` in this process with ``policy`` (a MoPA policy, or ``None`` = the expert;
     ``assist``: a :class:`PolicySpec` whose ``expert_dims`` / ``expert_prob`` make it a hybrid).
 
     ``obs_mode`` None: ``"rgb"`` when the policy reads cameras or the episode is filmed, else
-    ``"state"`` (no rendering; the simulation, and so the outcome, is the same)."""
+    ``"state"`` (no rendering; the simulation, and so the outcome, is the same).
+    ``render_on_demand``: render only the observations the executor reads (identical outcomes)."""
     from torchrl.envs import InitTracker, TransformedEnv
     from torchrl.envs.utils import step_mdp
 
@@ -156,18 +159,20 @@ def run_episodes(
     try:
         for spec in episodes:
             mode = obs_mode or ("rgb" if reads_images or spec.video else "state")
-            if (spec.skill, mode) not in envs:
+            lazy = render_on_demand and not spec.video
+            if (spec.skill, mode, lazy) not in envs:
                 env = make_env(
                     spec.skill,
                     obs_mode=mode,
                     render_mode="rgb_array",
                     max_episode_steps=max_steps,
+                    render_on_demand=lazy,
                 )
-                envs[spec.skill, mode] = (
+                envs[spec.skill, mode, lazy] = (
                     TransformedEnv(env, InitTracker()),
                     _actor_for(env, policy, n_exec, assist),
                 )
-            tenv, (act, start) = envs[spec.skill, mode]
+            tenv, (act, start) = envs[spec.skill, mode, lazy]
             results.append(_episode(tenv, act, start, spec, max_steps, video_dir, step_mdp))
     finally:
         for tenv, _ in envs.values():
