@@ -5,6 +5,7 @@ share of collection time spent in policy inference.
     python scripts/bench_online.py checkpoint=runs/tiny workers=[1,2] frames=600
     python scripts/bench_online.py suite=MiniHAB-SetTable workers=[2,7] frames=1400   # all skills
     python scripts/bench_online.py suite=MiniHAB-SetTable workers=[2,7] obs_mode=state beta=1
+    python scripts/bench_online.py workers=[] eval_episodes=4 n_exec=[1,2,4]   # cameras on demand
 
 (1) ``MultiSyncCollector`` (``mopa_rl.online.make_collector``) with the mixture policy at beta=0
 (the learner acts every step: 2 of 4 actions, then replan), each worker one CPU simulation of
@@ -12,8 +13,11 @@ share of collection time spent in policy inference.
 per skill of the suite, dealt to ``workers`` worker processes (a worker with several cycles
 through them episode by episode), so ``workers=[2,7]`` compares 2 cycling workers with one per
 skill. (2) Single skill only: the same policy in an in-process ``Collector``, with the learner's
-forward timed: inference share = time inside the policy / wall time. Prints a markdown table and
-writes it (plus JSON) to ``out``.
+forward timed: inference share = time inside the policy / wall time. (3) ``eval_episodes > 0``:
+the evaluation loop (``mopa_rl.eval.runner.run_episodes``, one process, held-out seeds) with the
+cameras rendered every step against rendered on demand (only the observations the executor
+replans from), for each ``n_exec``: frames/s and the ratio, the same episodes either way.
+Prints markdown tables and writes them (plus JSON) to ``out``.
 """
 
 from __future__ import annotations
@@ -46,6 +50,10 @@ class BenchOnlineConfig:
     """Frames timed per measurement (after a warm-up batch)."""
     max_steps: int = 50
     """Episode length (short episodes keep the batches small)."""
+    eval_episodes: int = 0
+    """(3): episodes per measurement of the evaluation loop (0: skip)."""
+    n_exec: list[int] = field(default_factory=lambda: [2])
+    """(3): actions executed per chunk."""
     out: str = "bench_out/online"
 
 
@@ -158,6 +166,35 @@ def _in_process(cfg: BenchOnlineConfig) -> dict[str, Any]:
     }
 
 
+def _eval_loop(cfg: BenchOnlineConfig) -> list[dict[str, Any]]:
+    """(3): frames/s of the evaluation loop, cameras every step vs on demand, per n_exec."""
+    import torch
+
+    from mopa_rl.eval.runner import EpisodeSpec, run_episodes
+    from mopa_rl.splits import eval_seeds
+
+    policy = _policy(cfg).actor  # the executor's policy; run_episodes wraps it again
+    specs = [EpisodeSpec(cfg.skill, 0, s) for s in eval_seeds(0, cfg.eval_episodes)]
+    run_episodes(specs[:1], policy, max_steps=5)  # warm-up: shader compilation, first calls
+    rows = []
+    with torch.no_grad():
+        for n_exec in cfg.n_exec:
+            fps = {}
+            for lazy in (False, True):
+                t0 = time.perf_counter()
+                res = run_episodes(
+                    specs, policy, max_steps=cfg.max_steps, n_exec=n_exec, render_on_demand=lazy
+                )
+                fps[lazy] = sum(r.steps for r in res) / (time.perf_counter() - t0)
+            rows.append({"n_exec": n_exec, "every_step": fps[False], "on_demand": fps[True]})
+            print(
+                f"[bench_online] eval n_exec={n_exec}: every step {fps[False]:.1f}, on demand "
+                f"{fps[True]:.1f} frames/s ({fps[True] / fps[False]:.2f}x)",
+                flush=True,
+            )
+    return rows
+
+
 @hydra.main(version_base="1.3", config_path="../configs", config_name="bench_online")
 def main(cfg: Any) -> None:
     from mopa_rl.online.collection import usable_cpus
@@ -165,6 +202,10 @@ def main(cfg: Any) -> None:
     bench: BenchOnlineConfig = OmegaConf.to_object(cfg)
     out = Path(bench.out)
     out.mkdir(parents=True, exist_ok=True)
+    if bench.eval_episodes > 0:
+        _eval_report(bench, out)
+    if not bench.workers:
+        return
     rows = _measure(bench)
     base_workers = min(bench.workers)
     base = next((r["fps"] for r in rows if r["workers"] == base_workers), None)
@@ -189,6 +230,26 @@ def main(cfg: Any) -> None:
     print(text)
     (out / "bench_online.md").write_text(text + "\n")
     (out / "bench_online.json").write_text(json.dumps(rows, indent=2))
+
+
+def _eval_report(bench: BenchOnlineConfig, out: Path) -> None:
+    rows = _eval_loop(bench)
+    lines = [
+        f"Evaluation loop, MoPA ({bench.checkpoint or 'tiny, random init'}), {bench.skill}, "
+        f"{bench.eval_episodes} held-out episodes of at most {bench.max_steps} steps, one process:",
+        "",
+        "| n_exec | cameras every step (frames/s) | cameras on demand (frames/s) | speed-up |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['n_exec']} | {r['every_step']:.1f} | {r['on_demand']:.1f} | "
+        f"{r['on_demand'] / r['every_step']:.2f}x |"
+        for r in rows
+    ]
+    text = "\n".join(lines)
+    print(text)
+    (out / "bench_eval.md").write_text(text + "\n")
+    (out / "bench_eval.json").write_text(json.dumps(rows, indent=2))
 
 
 if __name__ == "__main__":
