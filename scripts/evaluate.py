@@ -42,6 +42,8 @@ class EvaluateConfig:
     """Episodes filmed per skill (first run)."""
     ema: bool = True
     """Use the EMA weights when the checkpoint has them."""
+    noise_scale: float = 1.0
+    """Scale of the flow's starting noise (1: sample the policy; 0: its deterministic mean flow)."""
     n_exec: int | None = None
     """Actions executed per chunk (null: the policy's, 2 of 4)."""
     with_expert: bool = False
@@ -103,8 +105,12 @@ def main(dcfg: Any) -> None:
         ckpt = resolve_checkpoint(cfg.checkpoint)
         name = ckpt.parent.parent.name if ckpt.parent.name == "checkpoints" else ckpt.name
         dims = _check_assist(cfg, ckpt)
-        spec = PolicySpec("checkpoint", str(ckpt), cfg.ema, cfg.n_exec, dims, cfg.expert_prob)
-        label = f"MoPA ({name})"
+        spec = PolicySpec(
+            "checkpoint", str(ckpt), cfg.ema, cfg.n_exec, dims, cfg.expert_prob, cfg.noise_scale
+        )
+        label = f"{_model_label(ckpt)} ({name})"
+        if cfg.noise_scale != 1.0:
+            label += f", noise x{cfg.noise_scale:g}"
         if spec.assisted:
             label += f" + expert dims {list(dims)} / p={cfg.expert_prob:g}"
         specs.append((spec, label))
@@ -130,6 +136,14 @@ def main(dcfg: Any) -> None:
         f"[evaluate] wrote {out / 'results.json'}, {out / 'results.md'}, {out / 'success.png'}"
         + (f", videos in {out / 'videos'}" if cfg.videos else "")
     )
+
+
+def _model_label(ckpt: Path) -> str:
+    """``MoPA`` or ``state-MLP``, from the checkpoint's config (older ones are MoPA's)."""
+    import json
+
+    arch = json.loads((ckpt / "config.json").read_text())["policy"].get("architecture", "mopa")
+    return {"state_mlp": "state-MLP"}.get(arch, "MoPA")
 
 
 def _check_assist(cfg: EvaluateConfig, ckpt: Path) -> tuple[int, ...]:

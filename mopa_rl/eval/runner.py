@@ -62,6 +62,7 @@ class PolicySpec:
     n_exec: int | None = None
     expert_dims: tuple[int, ...] = ()
     expert_prob: float = 0.0
+    noise_scale: float = 1.0
 
     @property
     def assisted(self) -> bool:
@@ -81,6 +82,7 @@ def _load_actor(spec: PolicySpec, device: str) -> Any:
 
         weights = {k: v for k, v in load_file(ema).items() if k != "n_averaged"}
         policy.load_state_dict(weights, strict=True)
+    policy.noise_scale = spec.noise_scale
     return policy.eval()
 
 

@@ -60,6 +60,9 @@ class FlowPolicy(TensorDictModuleBase):
         )
         self.out_keys = [ACTION_CHUNK_KEY, ACTION_KEY]
         self.generator: torch.Generator | None = None
+        #: Inference only: the starting noise is scaled by this (1: sample the learned
+        #: distribution; 0: integrate the flow from its mean, a deterministic policy).
+        self.noise_scale = 1.0
 
     # -- sizes --------------------------------------------------------------------------------
     @property
@@ -106,6 +109,8 @@ class FlowPolicy(TensorDictModuleBase):
             )
         man = torch.randn(batch, h, self.embodiment.d_man, generator=gen, device=dev)
         mob = torch.randn(batch, h, self.embodiment.d_mob, generator=gen, device=dev)
+        if self.noise_scale != 1.0:
+            man, mob = man * self.noise_scale, mob * self.noise_scale
         return man, mob
 
     def sample_chunk(

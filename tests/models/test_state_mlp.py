@@ -117,3 +117,16 @@ def test_config_checks() -> None:
         PolicyConfig(architecture="cnn")
     with pytest.raises(ValueError, match=r"mlp\.time_dim must be even"):
         MLPConfig(time_dim=3)
+
+
+def test_noise_scale_zero_is_a_deterministic_policy(batch_factory) -> None:
+    torch.manual_seed(0)
+    policy = make_policy(_config(), norm_stats=_stats()).eval()
+    td = batch_factory(2, chunk=False)
+    with torch.no_grad():
+        a = policy.sample_chunk(td, torch.Generator().manual_seed(1))
+        b = policy.sample_chunk(td, torch.Generator().manual_seed(2))
+        policy.noise_scale = 0.0
+        c = policy.sample_chunk(td, torch.Generator().manual_seed(1))
+        d = policy.sample_chunk(td, torch.Generator().manual_seed(2))
+    assert not torch.allclose(a, b) and torch.equal(c, d)
