@@ -120,16 +120,17 @@ def main(dcfg: Any) -> None:
         )
     if cfg.policy == "expert" or cfg.with_expert:
         specs.append((PolicySpec("expert"), "expert"))
-    reports, episodes = [], []
+    reports = []
     for i, (spec, name) in enumerate(specs):
         sub = out if i == 0 else out / "expert"
         report, _ = _run(cfg, spec, sub, name)
         reports.append(report)
-        episodes += _episodes(sub)
     if len(reports) > 1:
-        # One table with a row per policy; the first is the primary result at the top level.
+        # One table with a row per policy; the first is the primary result at the top level, and
+        # the top-level episodes.jsonl is the primary's alone (expert/episodes.jsonl the
+        # expert's), so scripts/compare.py can pair either with another evaluation.
         protocol = {"runs": cfg.runs, "episodes": cfg.episodes, "max_steps": cfg.max_steps}
-        write_report(out, reports, episodes, {"protocol": protocol})
+        write_report(out, reports, _episodes(out), {"protocol": protocol})
     table = markdown_table(reports)
     print("\n" + table + "\n")
     print(
