@@ -12,7 +12,9 @@ import math
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 from transformers import AutoTokenizer, PreTrainedTokenizerBase, Qwen3VLConfig, Qwen3VLModel
+from transformers.models.qwen3_vl.modeling_qwen3_vl import Qwen3VLVisionPatchEmbed
 
 from mopa_rl.models.config import BackboneConfig
 from mopa_rl.models.tokenizer import SpecialIds, build_qwen_tokenizer
@@ -234,8 +236,33 @@ def load_backbone(cfg: BackboneConfig) -> tuple[Qwen3VLModel, PreTrainedTokenize
     return model, tokenizer
 
 
+class LinearPatchEmbed(Qwen3VLVisionPatchEmbed):
+    """Qwen3-VL's patch embedding computed as the matrix product it is.
+
+    The embedding is a ``Conv3d`` whose stride equals its kernel: each output is the dot product
+    of one patch row (``C * t * p * p`` values, in the conv weight's order) with the weights, i.e.
+    ``pixel_values @ W.reshape(out, -1).T + b``. On the CPU the conv path (mkldnn ``conv3d`` and its
+    backward) took a quarter of a tiny-model training step; the same weights (the module keeps its
+    ``proj`` Conv3d and its parameter names) through ``F.linear`` cost a few milliseconds.
+    """
+
+    def forward(self, hidden_states: torch.Tensor) -> torch.Tensor:
+        w = self.proj.weight  # (out, C, t, p, p)
+        x = hidden_states.to(dtype=w.dtype).reshape(-1, w[0].numel())
+        return F.linear(x, w.reshape(w.shape[0], -1), self.proj.bias)
+
+
+def use_linear_patch_embed(model: Qwen3VLModel) -> None:
+    """Switch the vision tower's patch embedding to :class:`LinearPatchEmbed` (same weights)."""
+    embed = model.visual.patch_embed
+    if type(embed) is Qwen3VLVisionPatchEmbed:
+        embed.__class__ = LinearPatchEmbed
+
+
 def configure_training(model: Qwen3VLModel, cfg: BackboneConfig) -> None:
-    """Apply freezing and gradient checkpointing options."""
+    """Apply freezing and gradient checkpointing options, and compute the patch embedding as a
+    matrix product (:class:`LinearPatchEmbed`)."""
+    use_linear_patch_embed(model)
     if cfg.freeze_backbone:
         model.requires_grad_(False)
     elif cfg.freeze_vision:

@@ -89,14 +89,15 @@ class ImagePreprocessor(nn.Module):
         n, c, h, w = images.shape
         self.check_size(h, w)
         # Division (not multiplication by 1/255) is what matches the reference bit for bit.
-        x = images.to(torch.float32) / 255.0
+        x = images.to(torch.float32).div_(255.0)
         if self.resize_to is not None and (h, w) != (self.resize_to, self.resize_to):
             size = (self.resize_to, self.resize_to)
             x = F.interpolate(x, size=size, mode="bicubic", align_corners=False).clamp(0.0, 1.0)
             h, w = size
         mean = torch.tensor(self.mean, device=x.device).view(1, c, 1, 1)
         std = torch.tensor(self.std, device=x.device).view(1, c, 1, 1)
-        x = (x - mean) / std
+        # In place: the same operations (the same bits) without two more image-sized buffers.
+        x = x.sub_(mean).div_(std)
         p, m, t = self.patch_size, self.merge_size, self.temporal_patch_size
         gh, gw = h // p, w // p
         x = x.reshape(n, c, gh // m, m, p, gw // m, m, p)

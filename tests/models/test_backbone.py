@@ -138,3 +138,36 @@ def test_2b_random_policy_builds_on_meta_without_allocating(config_factory) -> N
     n_backbone = sum(p.numel() for p in backbone.parameters())
     assert 2.0e9 < n_backbone < 2.25e9
     assert policy.perception.preprocess.tokens_per_image(128, 128) == 64
+
+
+def test_linear_patch_embedding_equals_the_conv3d_it_replaces() -> None:
+    """Qwen3-VL's stride = kernel Conv3d patch embedding computed as a matrix product: the same
+    outputs and gradients (float tolerance), the same parameter names."""
+    from transformers import Qwen3VLConfig
+    from transformers.models.qwen3_vl.modeling_qwen3_vl import Qwen3VLVisionPatchEmbed
+
+    from mopa_rl.models.backbone import LinearPatchEmbed
+
+    vision = Qwen3VLConfig().vision_config
+    vision.hidden_size = 32
+    torch.manual_seed(0)
+    conv = Qwen3VLVisionPatchEmbed(vision)
+    fast = Qwen3VLVisionPatchEmbed(vision)
+    fast.load_state_dict(conv.state_dict())
+    fast.__class__ = LinearPatchEmbed
+    assert list(fast.state_dict()) == list(conv.state_dict())  # checkpoints load unchanged
+    x = torch.randn(40, 3 * 2 * 16 * 16, generator=torch.Generator().manual_seed(1))
+    a, b = conv(x), fast(x)
+    torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
+    a.square().sum().backward()
+    b.square().sum().backward()
+    torch.testing.assert_close(fast.proj.weight.grad, conv.proj.weight.grad, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(fast.proj.bias.grad, conv.proj.bias.grad, rtol=1e-4, atol=1e-4)
+
+
+def test_built_policies_use_the_linear_patch_embedding() -> None:
+    from mopa_rl.models import PolicyConfig, make_policy
+    from mopa_rl.models.backbone import LinearPatchEmbed
+
+    policy = make_policy(PolicyConfig(image_size=[64, 64]))
+    assert isinstance(policy.perception.backbone.visual.patch_embed, LinearPatchEmbed)
