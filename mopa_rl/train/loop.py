@@ -24,6 +24,7 @@ from tensordict import TensorDictBase
 from .builders import make_logger
 from .checkpoint import clean_partial_checkpoints, latest_checkpoint
 from .config import TrainConfig
+from .curves import plot_loss_curve
 from .distributed import DistContext, barrier, init_distributed, mean_over_ranks, shutdown
 from .run import TrainingRun
 
@@ -214,6 +215,8 @@ def _train(cfg: TrainConfig, ctx: DistContext) -> TrainResult:
     logger = make_logger(cfg, run_dir, run.logger_state) if ctx.is_main else None
     stats = fit(run, cfg.train.steps, logger, meta)
     final = run.save(meta) or latest_checkpoint(run_dir)
+    if ctx.is_main:
+        plot_loss_curve(run_dir)  # RUN/loss.png
     return TrainResult(
         run_dir, run.step, final, stats.final_loss, stats.samples_per_s, stats.data_wait_share
     )
