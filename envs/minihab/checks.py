@@ -215,7 +215,8 @@ def pick_reward(
     """Staged dense reward in [0, 5] ``(B,)``: drive to the object, reach, grasp, return to rest.
 
     Not grasped: ``nav + reach`` (each in [0, 1]); grasped: ``3 + rest + [arm at rest and static]``;
-    success: 5.
+    success: 5. With ``c(d, k) = 1 - tanh(k * d)``: ``nav = c(max(|base_xy - obj_xy| - 0.6, 0), 2)``,
+    ``reach = c(|tcp - obj|, 5)``, ``rest = c(|tcp - ee_rest|, 5)``.
     """
     nav = _closeness((torch.linalg.norm(base_xy - obj_pos[:, :2], dim=1) - 0.6).clamp(min=0), 2.0)
     reach = _closeness(torch.linalg.norm(tcp_pos - obj_pos, dim=1), 5.0)
@@ -236,7 +237,8 @@ def place_reward(
     """Staged dense reward in [0, 5] ``(B,)``: carry to the goal, release there, return to rest.
 
     Held: ``nav + place`` (each in [0, 1]); released at the goal: ``3 + rest + [at rest and static]``;
-    released elsewhere: 0; success: 5.
+    released elsewhere: 0; success: 5. As in :func:`pick_reward`, with the goal for the object in
+    ``nav`` and ``place = c(|obj - goal|, 5)``.
     """
     nav = _closeness((torch.linalg.norm(base_xy - goal_pos[:, :2], dim=1) - 0.6).clamp(min=0), 2.0)
     place = _closeness(torch.linalg.norm(obj_pos - goal_pos, dim=1), 5.0)
@@ -259,9 +261,10 @@ def articulation_reward(
     """Staged dense reward in [0, 5] ``(B,)`` for Open/Close: reach the handle, move the joint,
     return to rest.
 
-    ``progress`` ``(B,)`` in [0, 1] is the fraction of the way from the start to the threshold.
-    Not there yet: ``nav + reach + grasped`` (reach and nav in [0, 1]) ``+ 2 * progress``; past the
-    threshold: ``3 + rest + [arm at rest and static]``; success: 5.
+    ``progress`` ``(B,)`` is the fraction of the way from the start to the threshold (clamped to
+    [0, 1]). Not there yet: ``0.5 * (nav + reach) + 0.5 * [grasped] + 1.5 * progress`` (nav and
+    reach in [0, 1], so at most 3); past the threshold: ``3 + rest + [arm at rest and static]``;
+    success: 5. As in :func:`pick_reward`, with the handle for the object and 0.8 m for 0.6 m.
     """
     nav = _closeness(
         (torch.linalg.norm(base_xy - handle_pos[:, :2], dim=1) - 0.8).clamp(min=0), 2.0
