@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import csv
+import math
 import os
+import re
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
@@ -23,10 +25,15 @@ def _weights(run: Path) -> dict[str, torch.Tensor]:
     return load_file(run / "checkpoints" / "last" / "model.safetensors")
 
 
+def _csv(run: Path, name: str) -> list[tuple[int, float]]:
+    path = run / "logs" / run.name / "scalars" / "train" / f"{name}.csv"
+    return [(int(r[0]), float(r[1])) for r in csv.reader(path.open()) if r]
+
+
 def test_train_writes_checkpoints_and_logs(demo_dir: Path, cache_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = run_train(
-        demo_dir, cache_dir, out, "train.steps=6", "train.checkpoint_every=3", "train.log_every=2"
+        demo_dir, cache_dir, out, "train.steps=6", "train.checkpoint_every=2", "train.log_every=2"
     )
     assert "[train] 6 steps" in proc.stdout
     last = latest_checkpoint(out)
@@ -47,16 +54,54 @@ def test_train_writes_checkpoints_and_logs(demo_dir: Path, cache_dir: Path, tmp_
         "loss_generator",
         "augment_generator",
     } <= set(state["ranks"][0])
+    # Saved at steps 2, 4 and 6; train.keep_last=2 (the default) keeps the newest two.
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
         "last",
-        "step_00000003",
+        "step_00000004",
         "step_00000006",
     ]
-    csvs = list((out / "logs").rglob("train/loss.csv")) or list((out / "logs").rglob("*.csv"))
-    assert csvs, "the CSV logger wrote nothing"
-    # A second run into the same directory must not silently overwrite it.
+    # The logs hold the values, every log_every steps.
+    loss = _csv(out, "loss")
+    assert [s for s, _ in loss] == [2, 4, 6] and all(math.isfinite(v) and v > 0 for _, v in loss)
+    final = float(re.search(r"final loss (\S+),", proc.stdout).group(1))
+    assert loss[-1][1] == pytest.approx(final, abs=5e-5)  # the run's own final loss
+    # quickstart: lr 3e-4, 100 warmup steps: (s + 1) / 100 of the peak after step s
+    lr = _csv(out, "lr")
+    assert lr == [(s, pytest.approx(3e-4 * (s + 1) / 100)) for s in (2, 4, 6)]
+    # clipping is on by default (optim.grad_clip=1.0), so the norm is measured, not NaN
+    assert all(math.isfinite(v) and v > 0 for _, v in _csv(out, "grad_norm"))
+    # A save killed half-way leaves a hidden folder and link; the next start removes them. A
+    # second run into the same directory must not silently overwrite it.
+    (out / "checkpoints" / ".tmp-step_00000008-99").mkdir()
+    os.symlink("step_00000008", out / "checkpoints" / ".last-99")
     again = run_train(demo_dir, cache_dir, out, "train.steps=6", check=False)
     assert again.returncode != 0 and "resume=true" in again.stderr
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
+        "last",
+        "step_00000004",
+        "step_00000006",
+    ]
+
+
+# The child: scripts/train.py, stopped right after optimizer step STOP (between two checkpoints)
+# until the parent kills it; it says so on stdout, so the kill never depends on timing.
+_STOPPED_CHILD = """
+import runpy, sys, time
+import mopa_rl.train.loop as loop
+
+stop, update = int(sys.argv[1]), loop._update
+
+def stopping_update(run, batch, autocast):
+    out = update(run, batch, autocast)
+    if run.step == stop:
+        print(f"STOPPED {run.step}", flush=True)
+        time.sleep(600)
+    return out
+
+loop._update = stopping_update
+sys.argv = sys.argv[2:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
 
 
 def test_sigkill_then_resume_ends_with_the_uninterrupted_weights(
@@ -73,24 +118,33 @@ def test_sigkill_then_resume_ends_with_the_uninterrupted_weights(
     run_train(demo_dir, cache_dir, straight, *common)
 
     killed = tmp_path / "killed"
-    proc = subprocess.Popen(
-        train_cmd(demo_dir, cache_dir, killed, *common),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        env={**os.environ},
-    )
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None:
-        last = killed / "checkpoints" / "last"
-        if last.is_symlink() and os.readlink(last) in ("step_00000012", "step_00000018"):
-            break
-        time.sleep(0.05)
-    assert proc.poll() is None, (
-        "the run ended before it could be killed:\n" + proc.stderr.read().decode()[-3000:]
-    )
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert latest_checkpoint(killed).name in ("step_00000012", "step_00000018")
+    # Stopped after step 15: steps 13-15 are done but lost; the resume starts from step 12.
+    cmd = train_cmd(demo_dir, cache_dir, killed, *common)
+    stderr = tmp_path / "killed.stderr"
+    with stderr.open("w") as err:
+        proc = subprocess.Popen(
+            [cmd[0], "-c", _STOPPED_CHILD, "15", *cmd[1:]],
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        try:
+            lines = []
+            for line in proc.stdout:
+                lines.append(line)
+                if line.startswith("STOPPED"):
+                    break
+            assert lines and lines[-1] == "STOPPED 15\n", (
+                "the run ended before it could be killed:\n" + stderr.read_text()[-3000:]
+            )
+            os.kill(proc.pid, signal.SIGKILL)
+            assert proc.wait(timeout=60) == -signal.SIGKILL
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.stdout.close()
+    assert latest_checkpoint(killed).name == "step_00000012"
 
     run_train(demo_dir, cache_dir, killed, *common, "resume=true")
     a, b = _weights(straight), _weights(killed)
@@ -99,7 +153,7 @@ def test_sigkill_then_resume_ends_with_the_uninterrupted_weights(
     assert not diff, f"resumed weights differ in {diff[:5]}"
     ema_a = load_file(straight / "checkpoints" / "last" / "ema.safetensors")
     ema_b = load_file(killed / "checkpoints" / "last" / "ema.safetensors")
-    assert all(torch.equal(ema_a[k], ema_b[k]) for k in ema_a)
+    assert ema_a.keys() == ema_b.keys() and all(torch.equal(ema_a[k], ema_b[k]) for k in ema_a)
 
 
 def test_config_typo_is_rejected_at_start_up(
