@@ -156,10 +156,13 @@ def test_bad_file_names_file_trajectory_and_key(tmp_path: Path, make_file, case:
     make_file(path, [3, 4])
     edit, traj, key, pattern, at_open = CASES[case]
     edit(path)
-    with pytest.raises(DemoFormatError, match=pattern) as info, MSHABReader(path) as reader:
-        assert not at_open, "expected the metadata scan to reject the file"
-        for _ in reader:
-            pass
+    if at_open:  # the metadata scan rejects the file
+        with pytest.raises(DemoFormatError, match=pattern) as info:
+            MSHABReader(path)
+    else:  # the scan accepts it (a full read would cost every file); reading the rows raises
+        with MSHABReader(path) as reader, pytest.raises(DemoFormatError, match=pattern) as info:
+            for _ in reader:
+                pass
     err = info.value
     assert Path(err.path).name in ("013_apple.h5", "013_apple.json")
     assert (err.traj, err.key) == (traj, key)

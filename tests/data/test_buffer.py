@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import h5py
@@ -138,14 +139,20 @@ def test_sample_follows_the_vla_schema(suite: dict) -> None:
 
 def test_norm_stats_are_exact_on_small_data(suite: dict) -> None:
     buf = make_demo_buffer(suite["root"], cache_dir=suite["cache"], progress=False)
+    assert buf.meta.built and (buf.meta.path / "norm_stats.json").exists()
+    # A second run reads the statistics back from the cache's norm_stats.json.
+    cached = make_demo_buffer(suite["root"], cache_dir=suite["cache"], progress=False)
+    assert not cached.meta.built
     state = np.concatenate([raw_state(ep["obs"])[:-1] for ep in suite["episodes"]]).astype(
         np.float64
     )
     action = np.concatenate([ep["actions"][:, WHOLE_BODY] for ep in suite["episodes"]]).astype(
         np.float64
     )
-    for name, x in (("state", state), ("action", action)):
-        st = buf.norm_stats[name]
+    for (name, x), st in itertools.product(
+        (("state", state), ("action", action)), (buf.norm_stats, cached.norm_stats)
+    ):
+        st = st[name]
         assert st.count == 25
         np.testing.assert_allclose(st.mean.numpy(), x.mean(0), rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(st.std.numpy(), x.std(0), rtol=1e-6, atol=1e-6)
@@ -155,7 +162,6 @@ def test_norm_stats_are_exact_on_small_data(suite: dict) -> None:
         np.testing.assert_allclose(
             st.q99.numpy(), np.quantile(x, 0.99, axis=0), rtol=1e-6, atol=1e-6
         )
-    assert (buf.meta.path / "norm_stats.json").exists()
 
 
 def test_cache_is_reused_and_rebuilt_when_a_source_changes(suite: dict, make_file) -> None:

@@ -29,14 +29,16 @@ make_demo_buffer(sys.argv[1], cache_dir=sys.argv[2], progress=False, on_progress
 """
 
 
-def test_sigkilled_conversion_is_rebuilt_by_the_next_run(suite: dict) -> None:
+def test_sigkilled_conversion_is_rebuilt_by_the_next_run(suite: dict, tmp_path: Path) -> None:
     cache = suite["cache"]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
+    # stderr goes to a file: a pipe nobody drains would block a chatty child before "HALF"
+    stderr = (tmp_path / "child.stderr").open("w")
     child = subprocess.Popen(
         [sys.executable, "-c", textwrap.dedent(_CHILD), str(suite["root"]), str(cache)],
         env=env,
         stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        stderr=stderr,
         bufsize=1,
         text=True,
     )
@@ -46,7 +48,9 @@ def test_sigkilled_conversion_is_rebuilt_by_the_next_run(suite: dict) -> None:
                 break
         else:
             child.wait(timeout=60)
-            raise AssertionError(f"the conversion never paused: {child.stderr.read()}")
+            raise AssertionError(
+                f"the conversion never paused: {(tmp_path / 'child.stderr').read_text()}"
+            )
         builds = list(cache.glob(".build-*"))
         assert len(builds) == 1 and (builds[0] / "storage").is_dir()
         child.send_signal(signal.SIGKILL)
@@ -55,7 +59,7 @@ def test_sigkilled_conversion_is_rebuilt_by_the_next_run(suite: dict) -> None:
         if child.poll() is None:
             child.kill()
         child.stdout.close()
-        child.stderr.close()
+        stderr.close()
     assert [p for p in cache.iterdir() if not p.name.startswith(".")] == []  # nothing committed
     buf = make_demo_buffer(suite["root"], cache_dir=cache, progress=False)
     assert buf.meta.built and len(buf) == 25
