@@ -20,7 +20,7 @@ def test_fetch_whole_body_to_native_puts_each_entry_in_place() -> None:
 
 
 def test_fetch_branches() -> None:
-    a = torch.randn(4, 3, 11)
+    a = torch.randn(4, 3, 11, generator=torch.Generator().manual_seed(0))
     man, mob = FETCH.split(a)
     assert (FETCH.d_man, FETCH.d_mob, FETCH.action_dim, FETCH.robot_action_dim) == (8, 3, 11, 13)
     torch.testing.assert_close(man, a[..., :8])

@@ -36,7 +36,7 @@ def test_meanstd_and_quantile_formulas() -> None:
 def test_state_dict_carries_the_parameters() -> None:
     a, b = Normalizer(_stats(), "quantile"), Normalizer(NormStats.identity(3), "quantile")
     b.load_state_dict(a.state_dict())
-    x = torch.randn(5, 3)
+    x = torch.randn(5, 3, generator=torch.Generator().manual_seed(0))
     torch.testing.assert_close(a(x), b(x))
 
 

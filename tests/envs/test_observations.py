@@ -95,7 +95,9 @@ def test_flat_layout_records_every_entry() -> None:
 
 
 def test_camera_frames_are_channels_first() -> None:
-    rgb = torch.randint(0, 255, (2, 4, 5, 3), dtype=torch.uint8)
+    rgb = torch.randint(
+        0, 255, (2, 4, 5, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(0)
+    )
     out = camera_frames({"cam": {"rgb": rgb}}, "cam", "rgb")
     assert out.shape == (2, 3, 4, 5) and out.is_contiguous()
     assert torch.equal(out[1, 2], rgb[1, :, :, 2])

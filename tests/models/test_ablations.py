@@ -42,6 +42,7 @@ def test_variant_builds_and_trains_a_step(config_factory, batch_factory, variant
 
 def test_variant_structure(config_factory) -> None:
     def build(variant):
+        torch.manual_seed(0)
         return make_policy(config_factory(variant=variant))
 
     assert build("mopa").perception.bank_names == ("manip_queries", "mobile_queries")

@@ -118,6 +118,7 @@ def test_missing_pretrained_dir_raises(tmp_path: Path) -> None:
 def test_freeze_backbone_keeps_query_banks_trainable(config_factory) -> None:
     cfg = config_factory()
     cfg.backbone.freeze_backbone = True
+    torch.manual_seed(0)
     policy = make_policy(cfg)
     assert not any(p.requires_grad for p in policy.perception.backbone.parameters())
     assert policy.perception.manip_queries.requires_grad
@@ -169,5 +170,6 @@ def test_built_policies_use_the_linear_patch_embedding() -> None:
     from mopa_rl.models import PolicyConfig, make_policy
     from mopa_rl.models.backbone import LinearPatchEmbed
 
+    torch.manual_seed(0)
     policy = make_policy(PolicyConfig(image_size=[64, 64]))
     assert isinstance(policy.perception.backbone.visual.patch_embed, LinearPatchEmbed)

@@ -137,6 +137,7 @@ def test_chunk_costs_one_backbone_pass_and_n_decoder_passes(policy, batch_factor
 
 
 def test_euler_convention_noise_at_zero_data_at_one() -> None:
+    torch.manual_seed(0)
     target_man, target_mob = torch.randn(2, 4, 8), torch.randn(2, 4, 3)
 
     def exact_field(a_man, a_mob, tau):  # the conditional field towards a data point
@@ -149,6 +150,8 @@ def test_euler_convention_noise_at_zero_data_at_one() -> None:
 
 
 def test_euler_uses_the_pre_update_pair_for_both_branches() -> None:
+    torch.manual_seed(0)
+
     def crossed(a_man, a_mob, tau):  # each branch's velocity depends on the other branch
         return a_mob[..., :1].expand(-1, -1, 2) + tau[:, None, None], -a_man[..., :1]
 
@@ -179,6 +182,7 @@ def test_bfloat16_networks_keep_float32_statistics_and_outputs(
 
     cfg = config_factory()
     cfg.backbone.dtype = "bfloat16"
+    torch.manual_seed(0)
     policy = make_policy(cfg)
     assert {p.dtype for p in policy.parameters()} == {torch.bfloat16}
     assert policy.action_normalizer.shift.dtype == torch.float32  # statistics are not rounded

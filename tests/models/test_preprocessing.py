@@ -21,7 +21,8 @@ CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
     ],
 )
 def test_matches_qwen2vl_processor(height: int, width: int, mean, std) -> None:
-    images = torch.randint(0, 256, (3, 3, height, width), dtype=torch.uint8)
+    g = torch.Generator().manual_seed(height * 1000 + width)
+    images = torch.randint(0, 256, (3, 3, height, width), dtype=torch.uint8, generator=g)
     reference = Qwen2VLImageProcessorPil(
         patch_size=16,
         merge_size=2,

@@ -106,6 +106,7 @@ def test_both_cameras_of_every_sample_in_one_vision_call(policy) -> None:
 
 
 def test_shared_and_direct_variants_outputs(config_factory) -> None:
+    torch.manual_seed(0)
     shared = make_policy(config_factory(variant="shared_query", queries_per_bank=4))
     with torch.no_grad():
         out = shared.perception(_images(), INSTR)

@@ -150,6 +150,7 @@ def test_beta_time_sampling() -> None:
 
 
 def test_keys_are_configurable_and_checked() -> None:
+    torch.manual_seed(0)
     loss_fn = CoupledFlowMatchingLoss(_RecordingPolicy())
     loss_fn.set_keys(action_chunk=("demo", "chunk"), action_is_pad="pad")
     td = TensorDict(
