@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator
 
 import pytest
@@ -37,3 +38,13 @@ def minihab_env() -> Iterator[Callable[[str], ManiSkillEnv]]:
     yield get
     for env in envs.values():
         env.close()
+
+
+def in_base_frame(sim, world_p: torch.Tensor) -> torch.Tensor:
+    """``world_p`` ``(3,)`` in sub-env 0's robot base frame, by hand: the base moves in the plane
+    (its yaw is the third joint), so ``R_z(-yaw) (world_p - base)``."""
+    base = sim.agent.base_link.pose.p[0]
+    yaw = float(sim.agent.robot.get_qpos()[0, 2])
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = (world_p - base).double()
+    return torch.stack([c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]]).to(world_p.dtype)

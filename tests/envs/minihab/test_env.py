@@ -11,6 +11,8 @@ from mopa_rl import keys
 from mopa_rl.envs import make_env
 from mopa_rl.envs.minihab import SKILLS, SUITES
 
+from .conftest import in_base_frame
+
 pytestmark = pytest.mark.sim
 
 SETTABLE = SUITES["MiniHAB-SetTable"]
@@ -44,7 +46,7 @@ def test_object_and_goal_are_given_in_the_base_frame(minihab_env, env_id: str) -
     sim = env.gym_env.unwrapped
     state, layout = td[keys.STATE_KEY][0], env.state_layout
     base = sim.agent.base_link.pose
-    obj = (base.inv() * sim.target.pose).p[0]
+    obj = in_base_frame(sim, sim.target.pose.p[0])
     torch.testing.assert_close(state[layout.slice("extra/obj_pose_wrt_base")][:3], obj)
     goal = state[layout.slice("extra/goal_pos_wrt_base")]
     if SKILLS[env_id].verb == "pick":

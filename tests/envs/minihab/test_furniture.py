@@ -11,6 +11,8 @@ from mopa_rl.envs import make_expert
 from mopa_rl.envs.minihab import checks as C
 from mopa_rl.envs.minihab.episode import CLOSE_START_OPEN
 
+from .conftest import in_base_frame
+
 REST = torch.tensor([[0.0, 0.0, 0.0, *C.REST_QPOS, 0.02, 0.02]])
 
 
@@ -113,13 +115,18 @@ def test_observation_holds_the_handle_pose_which_moves_with_the_joint(
     env = minihab_env(env_id)
     sim = env.gym_env.unwrapped
     env.reset(seed=5)
-    closed = (sim.agent.base_link.pose.inv() * sim.furniture.handle_pose()).p[0]
+    closed = sim._get_obs_extra(sim.get_info())["obj_pose_wrt_base"][0, :3]
+    assert torch.allclose(closed, in_base_frame(sim, sim.furniture.handle_pose().p[0]), atol=1e-5)
     lo, hi = sim.furniture.limits()[0].tolist()
     sim.furniture.set_qpos(torch.tensor([0]), torch.tensor([lo + 0.5 * (hi - lo)]))
     extra = sim._get_obs_extra(sim.get_info())
     opened = extra["obj_pose_wrt_base"][0, :3]
-    assert torch.linalg.norm(opened - closed) > 0.1  # the handle moved with the drawer/door
-    expected = (sim.agent.base_link.pose.inv() * sim.furniture.handle_pose()).p[0]
+    moved = float(torch.linalg.norm(opened - closed))
+    if "Drawer" in env_id:  # a prismatic joint: the handle slides by half the range
+        assert moved == pytest.approx(0.5 * (hi - lo), abs=1e-4)
+    else:
+        assert moved > 0.1  # the handle swung with the door
+    expected = in_base_frame(sim, sim.furniture.handle_pose().p[0])
     assert torch.allclose(opened, expected, atol=1e-5)
     assert torch.allclose(extra["goal_pos_wrt_base"][0], expected, atol=1e-5)
 
