@@ -13,6 +13,9 @@ from mopa_rl.envs import make_expert
 from mopa_rl.envs.minihab import SUITES
 
 SETTABLE = SUITES["MiniHAB-SetTable"]
+#: Seeds 0-3 the expert fails, per skill. With MS-HAB's spawn procedure it succeeds on all 28
+#: (in 82-161 steps; 97-100% over 100 held-out seeds, scripts/bench_minihab.py).
+KNOWN_MISSES: dict[str, set[int]] = {}
 
 
 def _episode(env, expert, seed: int, noisy_steps: int = 0, sigma: float = 0.0) -> tuple[bool, int]:
@@ -34,11 +37,10 @@ def _episode(env, expert, seed: int, noisy_steps: int = 0, sigma: float = 0.0) -
 def test_expert_succeeds_on_fixed_seeds(minihab_env, env_id: str) -> None:
     env = minihab_env(env_id)
     expert = make_expert(env)
-    # The experts reach 99-100% over 100 held-out seeds (scripts/bench_minihab.py); on four fixed
-    # seeds at most one miss is allowed (PlaceApple's seed 1 is a 2.1 m drive that times out).
+    # Each seed's outcome is pinned: a new miss and a miss that went away both fail.
     outcomes = {seed: _episode(env, expert, seed) for seed in range(4)}
-    missed = {seed: steps for seed, (ok, steps) in outcomes.items() if not ok}
-    assert len(missed) <= 1, f"{env_id}: no success on seeds {missed} (seed: steps)"
+    missed = {seed for seed, (ok, _) in outcomes.items() if not ok}
+    assert missed == KNOWN_MISSES.get(env_id, set()), f"{env_id}: (success, steps) {outcomes}"
 
 
 @pytest.mark.sim
