@@ -326,10 +326,14 @@ class DaggerRun:
         from .collection import make_collector
 
         self._actor = self._acting(run)
+        # A policy that reads no camera (the state-only baseline) collects in state mode: its
+        # buffer stores no images, so rendering them would only cost time.
+        obs_mode = "rgb" if self._acting_policy.cameras else "state"
         return make_collector(
             self.skills,
             self._actor,
             episodes=self.cfg.episodes_per_skill * len(self.skills),
+            obs_mode=obs_mode,
             workers_per_skill=self.cfg.workers_per_skill,
             seed=self.cfg.seed * 7919 + 1000 * self.state["finished"],
             kind=self.cfg.collector,

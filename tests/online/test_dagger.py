@@ -353,3 +353,36 @@ def test_dagger_keeps_the_best_iteration_stops_early_and_resumes_consistently(
     assert json.loads((out / "best" / "meta.json").read_text())["step"] == 2
     assert not (out / "iter_3" / "checkpoint").exists() and not (out / "iter_4").exists()
     assert json.loads((out / "state.json").read_text())["finished"] == 3
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_dagger_runs_the_state_only_baseline_in_state_mode(
+    imitation_run: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """A policy that reads no camera collects (and is evaluated) in state mode, its appended
+    rows hold no images, and the iteration trains and records as for MoPA."""
+    _, cache = imitation_run
+    demos = imitation_run[0].parent / "demos"
+    run = tmp_path / "smlp"
+    cmd = [
+        sys.executable,
+        "scripts/train.py",
+        "experiment=state_mlp",
+        f"suite={SKILL}",
+        f"data.dir={demos}",
+        f"data.cache_dir={cache}",
+        "data.batch_size=4",
+        "train.steps=4",
+        "model.mlp.width=32",
+        "train.progress=false",
+        f"out={run}",
+    ]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    out = tmp_path / "dagger"
+    summary = run_dagger(_config(run, out, iterations=1))
+    assert [r["iteration"] for r in summary["iterations"]] == [0, 1]
+    data, staged = load_rollouts(out / "iter_1" / "rollouts")
+    assert staged and data.shape[0] == sum(e.length for e in staged)
+    assert ("observation", "image") not in data.keys(True)  # collected without cameras
