@@ -244,10 +244,16 @@ class LinearPatchEmbed(Qwen3VLVisionPatchEmbed):
     ``pixel_values @ W.reshape(out, -1).T + b``. On the CPU the conv path (mkldnn ``conv3d`` and its
     backward) took a quarter of a tiny-model training step; the same weights (the module keeps its
     ``proj`` Conv3d and its parameter names) through ``F.linear`` cost a few milliseconds.
+
+    Rows of ``C * p * p`` values are a still frame given once (``ImagePreprocessor(...,
+    repeat_frames=False)``): a frame repeated over the temporal patch meets every temporal slice
+    of the kernel, so the kernel summed over ``t`` embeds it the same way.
     """
 
     def forward(self, hidden_states: torch.Tensor) -> torch.Tensor:
         w = self.proj.weight  # (out, C, t, p, p)
+        if hidden_states.shape[-1] == w[0, :, 0].numel():  # a still frame, given once
+            w = w.sum(dim=2)
         x = hidden_states.to(dtype=w.dtype).reshape(-1, w[0].numel())
         return F.linear(x, w.reshape(w.shape[0], -1), self.proj.bias)
 

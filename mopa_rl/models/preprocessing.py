@@ -72,15 +72,31 @@ class ImagePreprocessor(nn.Module):
                 "(or set backbone.resize_to)"
             )
 
-    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    @staticmethod
+    def _patch_rows(x: torch.Tensor, p: int, m: int) -> torch.Tensor:
+        """``(N, C, H, W)`` -> ``(N gh gw, C, p, p)``: patches in Qwen's order (each group of
+        ``m x m`` neighbouring patches contiguous), any dtype."""
+        n, c, h, w = x.shape
+        gh, gw = h // p, w // p
+        x = x.reshape(n, c, gh // m, m, p, gw // m, m, p)
+        x = x.permute(0, 2, 5, 3, 6, 1, 4, 7)  # (N, gh/m, gw/m, m, m, C, p, p)
+        return x.reshape(n * gh * gw, c, p, p)
+
+    def forward(
+        self, images: torch.Tensor, repeat_frames: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Patchify a batch of same-size images.
 
         Args:
             images: uint8 ``(N, 3, H, W)``.
+            repeat_frames: repeat the still frame over the temporal patch, as Qwen's processor
+                does (rows of ``3 * t * p * p``). False gives rows of ``3 * p * p``, the frame
+                once: :class:`~mopa_rl.models.backbone.LinearPatchEmbed` folds its temporal kernel
+                for them (the same embedding, without writing every pixel ``t`` times).
 
         Returns:
-            ``pixel_values`` float32 ``(N * gh * gw, 3 * t * p * p)`` with ``gh = H / p``, and
-            ``grid_thw`` int64 ``(N, 3)`` rows ``[1, gh, gw]``.
+            ``pixel_values`` float32 ``(N * gh * gw, 3 * t * p * p)`` (or ``3 * p * p``) with
+            ``gh = H / p``, and ``grid_thw`` int64 ``(N, 3)`` rows ``[1, gh, gw]``.
         """
         if images.dtype != torch.uint8 or images.ndim != 4 or images.shape[1] != 3:
             raise ValueError(
@@ -88,21 +104,27 @@ class ImagePreprocessor(nn.Module):
             )
         n, c, h, w = images.shape
         self.check_size(h, w)
-        # Division (not multiplication by 1/255) is what matches the reference bit for bit.
-        x = images.to(torch.float32).div_(255.0)
+        p, m, t = self.patch_size, self.merge_size, self.temporal_patch_size
         if self.resize_to is not None and (h, w) != (self.resize_to, self.resize_to):
+            # Division (not multiplication by 1/255) is what matches the reference bit for bit.
+            x = images.to(torch.float32).div_(255.0)
             size = (self.resize_to, self.resize_to)
             x = F.interpolate(x, size=size, mode="bicubic", align_corners=False).clamp(0.0, 1.0)
             h, w = size
+            x = self._patch_rows(x, p, m)
+        else:
+            # Reorder the uint8 pixels into patch rows first (a quarter of the bytes to move),
+            # then convert: the same elementwise operations, so the same bits.
+            x = self._patch_rows(images, p, m).to(torch.float32).div_(255.0)
+        gh, gw = h // p, w // p
         mean = torch.tensor(self.mean, device=x.device).view(1, c, 1, 1)
         std = torch.tensor(self.std, device=x.device).view(1, c, 1, 1)
-        # In place: the same operations (the same bits) without two more image-sized buffers.
-        x = x.sub_(mean).div_(std)
-        p, m, t = self.patch_size, self.merge_size, self.temporal_patch_size
-        gh, gw = h // p, w // p
-        x = x.reshape(n, c, gh // m, m, p, gw // m, m, p)
-        x = x.permute(0, 2, 5, 3, 6, 1, 4, 7)  # (N, gh/m, gw/m, m, m, C, p, p)
-        x = x.unsqueeze(6).expand(*x.shape[:6], t, p, p)  # (N, gh/m, gw/m, m, m, C, t, p, p)
+        # In place: the same operations (the same bits) without more image-sized buffers.
+        x = x.sub_(mean).div_(std)  # (N gh gw, C, p, p)
+        if not repeat_frames:
+            grid = torch.tensor([1, gh, gw], dtype=torch.long, device=images.device)
+            return x.reshape(n * gh * gw, c * p * p), grid.expand(n, 3).contiguous()
+        x = x.unsqueeze(2).expand(-1, c, t, p, p)  # the still frame repeated over t
         pixel_values = x.reshape(n * gh * gw, c * t * p * p)
         grid = torch.tensor([1, gh, gw], dtype=torch.long, device=images.device)
         return pixel_values, grid.expand(n, 3).contiguous()

@@ -24,6 +24,7 @@ import torch
 from torch import nn
 from transformers import PreTrainedTokenizerBase, Qwen3VLModel
 
+from mopa_rl.models.backbone import LinearPatchEmbed
 from mopa_rl.models.config import BackboneConfig
 from mopa_rl.models.preprocessing import ImagePreprocessor
 from mopa_rl.models.tokenizer import PromptTokenizer
@@ -212,7 +213,9 @@ class DualPerceptualStreams(nn.Module):
         b = len(instructions)
         device = self._device()
         stacked = torch.stack(list(images), dim=1).flatten(0, 1).to(device)  # (B * C, 3, H, W)
-        pixel_values, grid = self.preprocess(stacked)
+        # Still frames go in once when the patch embedding folds its temporal kernel for them.
+        once = isinstance(self.backbone.visual.patch_embed, LinearPatchEmbed)
+        pixel_values, grid = self.preprocess(stacked, repeat_frames=not once)
         size = self.preprocess.output_size(*stacked.shape[-2:])
         grid_row = (1, size[0] // self.preprocess.patch_size, size[1] // self.preprocess.patch_size)
         ids, valid, prefix_pos = self._prefix(instructions, grid_row, len(images), device)

@@ -173,3 +173,29 @@ def test_built_policies_use_the_linear_patch_embedding() -> None:
     torch.manual_seed(0)
     policy = make_policy(PolicyConfig(image_size=[64, 64]))
     assert isinstance(policy.perception.backbone.visual.patch_embed, LinearPatchEmbed)
+
+
+def test_a_still_frame_given_once_embeds_as_the_repeated_one() -> None:
+    """``repeat_frames=False`` rows are the repeated rows' first temporal slice, and the linear
+    patch embedding (kernel folded over t) gives them the same embedding."""
+    from transformers import Qwen3VLConfig
+    from transformers.models.qwen3_vl.modeling_qwen3_vl import Qwen3VLVisionPatchEmbed
+
+    from mopa_rl.models.backbone import LinearPatchEmbed
+    from mopa_rl.models.preprocessing import ImagePreprocessor
+
+    g = torch.Generator().manual_seed(3)
+    images = torch.randint(0, 256, (3, 3, 64, 64), dtype=torch.uint8, generator=g)
+    pre = ImagePreprocessor()
+    full, grid = pre(images)
+    once, grid_once = pre(images, repeat_frames=False)
+    assert torch.equal(grid, grid_once) and once.shape == (full.shape[0], 3 * 16 * 16)
+    assert torch.equal(once, full.view(-1, 3, 2, 256)[:, :, 0].reshape(-1, 768))
+    vision = Qwen3VLConfig().vision_config
+    vision.hidden_size = 32
+    torch.manual_seed(0)
+    embed = Qwen3VLVisionPatchEmbed(vision)
+    reference = embed(full)  # transformers' own Conv3d on the repeated frames
+    embed.__class__ = LinearPatchEmbed
+    torch.testing.assert_close(embed(once), reference, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(embed(full), reference, rtol=1e-5, atol=1e-5)
