@@ -18,6 +18,7 @@ from transformers.models.qwen3_vl.modeling_qwen3_vl import Qwen3VLVisionPatchEmb
 
 from mopa_rl.models.config import BackboneConfig
 from mopa_rl.models.tokenizer import SpecialIds, build_qwen_tokenizer
+from mopa_rl.models.vision_attention import use_packed_vision_attention
 
 __all__ = [
     "build_backbone",
@@ -266,9 +267,11 @@ def use_linear_patch_embed(model: Qwen3VLModel) -> None:
 
 
 def configure_training(model: Qwen3VLModel, cfg: BackboneConfig) -> None:
-    """Apply freezing and gradient checkpointing options, and compute the patch embedding as a
-    matrix product (:class:`LinearPatchEmbed`)."""
+    """Apply freezing and gradient checkpointing options, compute the patch embedding as a
+    matrix product (:class:`LinearPatchEmbed`) and the vision tower's SDPA for all images at once
+    (:func:`~mopa_rl.models.vision_attention.use_packed_vision_attention`)."""
     use_linear_patch_embed(model)
+    use_packed_vision_attention(model)
     if cfg.freeze_backbone:
         model.requires_grad_(False)
     elif cfg.freeze_vision:

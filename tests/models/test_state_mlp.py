@@ -10,8 +10,8 @@ import torch
 
 from mopa_rl.models import (
     FlowPolicy,
-    MoPAPolicy,
     MLPConfig,
+    MoPAPolicy,
     PolicyConfig,
     StateMLPPolicy,
     load_policy,
