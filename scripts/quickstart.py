@@ -40,6 +40,8 @@ class QuickstartConfig:
     eval_runs: int = 1
     eval_episodes: int = 4
     """Held-out episodes per skill and run."""
+    max_steps: int = 200
+    """Evaluation episode horizon (MS-HAB's 200 control steps)."""
     videos: int = 1
     """Filmed evaluation episodes per skill."""
     workers: int = 2
@@ -104,7 +106,8 @@ def main(dcfg: Any) -> None:
             f"2/3 tiny MoPA imitation training, {cfg.train_steps} steps on CPU", train_args + resume
         )
     times["eval"] = _stage(
-        f"3/3 evaluation: {cfg.eval_runs} run(s) x {cfg.eval_episodes} held-out episodes per skill",
+        f"3/3 evaluation: {cfg.eval_runs} run(s) x {cfg.eval_episodes} held-out episodes per skill, "
+        "the trained policy and the experts on the same seeds",
         [
             "scripts/evaluate.py",
             f"checkpoint={run}",
@@ -112,14 +115,18 @@ def main(dcfg: Any) -> None:
             f"runs={cfg.eval_runs}",
             f"episodes={cfg.eval_episodes}",
             f"workers={cfg.workers}",
+            f"max_steps={cfg.max_steps}",
             f"videos={cfg.videos}",
+            "with_expert=true",
             f"out={evals}",
         ],
     )
     print("\n[quickstart] done in " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in times.items()))
     print(f"[quickstart] success table: {evals / 'results.md'}")
     print((evals / "results.md").read_text())
-    print(f"[quickstart] bar chart: {evals / 'success.png'}")
+    print(f"[quickstart] bar chart (trained policy beside the experts): {evals / 'success.png'}")
+    print(f"[quickstart] where episodes fail: {evals / 'breakdown.png'}")
+    print(f"[quickstart] training-loss curve: {run / 'loss.png'}")
     print(f"[quickstart] videos (head | hand | third person): {evals / 'videos'}")
     print(f"[quickstart] checkpoint: {run / 'checkpoints' / 'last'}; training log: {run / 'logs'}")
 

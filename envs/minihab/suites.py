@@ -2,6 +2,8 @@
 
 ``SUITES["MiniHAB-SetTable"]`` lists the env ids of the suite in the paper's order: Pick Apple,
 Pick Bowl, Place Apple, Place Bowl, Open Fridge, Open Drawer, Close Drawer.
+``SUITES["MiniHAB-Drawer"]`` is its two drawer skills alone: the quickstart's suite, the part of
+SetTable that a policy learns on a CPU in minutes (MS-HAB has no such suite; it is a subset).
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ SUITES: dict[str, tuple[str, ...]] = {
         "MiniHAB-OpenDrawer-v0",
         "MiniHAB-CloseDrawer-v0",
     ),
+    "MiniHAB-Drawer": ("MiniHAB-OpenDrawer-v0", "MiniHAB-CloseDrawer-v0"),
 }
 
 
