@@ -33,6 +33,9 @@ class BenchTrainConfig:
     """torch threads (0: default)."""
     image_shift: int = 0
     """train.image_shift of the measured runs (random-shift augmentation; 0: off)."""
+    vision_attention: list[str] = field(default_factory=lambda: ["packed"])
+    """Vision-tower attention of the measured runs: packed (one SDPA call for all images, the
+    default) and/or per_image (transformers' loop, one call per image)."""
     out: str = "bench_out/train"
 
 
@@ -52,7 +55,9 @@ def _synthetic_demos(root: Path) -> Path:
     return demos
 
 
-def _run(bench: BenchTrainConfig, demos: Path, work: Path, prefetch: int) -> dict[str, Any]:
+def _run(
+    bench: BenchTrainConfig, demos: Path, work: Path, prefetch: int, attention: str
+) -> dict[str, Any]:
     from mopa_rl.train.config import TrainConfig
     from mopa_rl.train.loop import train
 
@@ -63,9 +68,11 @@ def _run(bench: BenchTrainConfig, demos: Path, work: Path, prefetch: int) -> dic
     cfg.train.device, cfg.train.progress, cfg.train.threads = "cpu", False, bench.threads
     cfg.train.image_shift = bench.image_shift
     cfg.optim.warmup_steps = 10
+    cfg.model.backbone.packed_vision_attention = attention == "packed"
     result = train(cfg)
     return {
         "prefetch": prefetch,
+        "vision_attention": attention,
         "batch_size": bench.batch_size,
         "steps": result.steps,
         "samples_per_s": result.samples_per_s,
@@ -80,16 +87,21 @@ def main(dcfg: Any) -> None:
     with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:
         work = Path(tmp)
         demos = Path(bench.data_dir) if bench.data_dir else _synthetic_demos(work)
-        rows = [_run(bench, demos, work, p) for p in bench.prefetch]
+        bad = sorted(set(bench.vision_attention) - {"packed", "per_image"})
+        if bad:
+            raise ValueError(f"vision_attention={bad}: expected packed and/or per_image")
+        rows = [
+            _run(bench, demos, work, p, a) for a in bench.vision_attention for p in bench.prefetch
+        ]
     lines = [
         f"tiny MoPA, CPU, {torch.get_num_threads()} torch threads, batch {bench.batch_size}, {bench.steps} steps",
         "",
-        "| prefetch | samples/s | ms/step | waiting for data |",
-        "|---|---|---|---|",
+        "| vision attention | prefetch | samples/s | ms/step | waiting for data |",
+        "|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['prefetch']} | {r['samples_per_s']:.1f} | {r['step_ms']:.0f} | {100 * r['data_wait_share']:.1f}% |"
+            f"| {r['vision_attention']} | {r['prefetch']} | {r['samples_per_s']:.1f} | {r['step_ms']:.0f} | {100 * r['data_wait_share']:.1f}% |"
         )
     table = "\n".join(lines)
     print("\n" + table)

@@ -25,6 +25,7 @@ backbone:
   pretrained_dir: null
   dtype: float32
   attn_implementation: sdpa
+  packed_vision_attention: true   # one SDPA call for all images (same result)
   freeze_vision: false
   freeze_backbone: false
   gradient_checkpointing: false

@@ -271,7 +271,8 @@ def configure_training(model: Qwen3VLModel, cfg: BackboneConfig) -> None:
     matrix product (:class:`LinearPatchEmbed`) and the vision tower's SDPA for all images at once
     (:func:`~mopa_rl.models.vision_attention.use_packed_vision_attention`)."""
     use_linear_patch_embed(model)
-    use_packed_vision_attention(model)
+    if cfg.packed_vision_attention:
+        use_packed_vision_attention(model)
     if cfg.freeze_backbone:
         model.requires_grad_(False)
     elif cfg.freeze_vision:

@@ -55,6 +55,9 @@ class BackboneConfig:
     #: parameter dtype of the backbone, query banks and action head (normalizers stay float32).
     dtype: str = "float32"
     attn_implementation: str = "sdpa"
+    #: with ``attn_implementation="sdpa"``: the vision tower attends all images in one SDPA call
+    #: (:mod:`mopa_rl.models.vision_attention`, the same result) instead of one call per image.
+    packed_vision_attention: bool = True
     freeze_vision: bool = False
     freeze_backbone: bool = False
     gradient_checkpointing: bool = False

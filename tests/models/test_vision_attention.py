@@ -64,3 +64,11 @@ def test_bad_calls_are_refused() -> None:
         packed_sdpa_attention(None, q, q, q)
     with pytest.raises(ValueError, match="not causal"):
         packed_sdpa_attention(None, q, q, q, is_causal=True, cu_seq_lens_q=torch.tensor([0, 4]))
+
+
+def test_the_option_turns_it_off(config_factory) -> None:
+    from mopa_rl.models import make_policy
+    from mopa_rl.models.config import BackboneConfig
+
+    policy = make_policy(config_factory(backbone=BackboneConfig(packed_vision_attention=False)))
+    assert policy.perception.backbone.config.vision_config._attn_implementation == "sdpa"
