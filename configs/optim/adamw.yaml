@@ -12,3 +12,4 @@ warmup_steps: 1000
 min_lr_ratio: 0.05
 grad_clip: 1.0
 ema_decay: null
+ema_warmup: true   # decay min(ema_decay, (1 + n) / (10 + n)) after n updates

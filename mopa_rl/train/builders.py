@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import torch
-from torch import nn
+from torch import Tensor, nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from mopa_rl.data import DemoReplayBuffer, make_demo_buffer
@@ -105,13 +106,35 @@ def make_optimizer(policy: nn.Module, cfg: OptimConfig) -> torch.optim.AdamW:
     return torch.optim.AdamW(param_groups, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps)
 
 
-def make_ema(policy: nn.Module, decay: float | None) -> AveragedModel | None:
-    """EMA of the weights and buffers (``None`` when ``decay`` is None)."""
+def ema_decay_at(decay: float, n_averaged: int, warmup: bool) -> float:
+    """The EMA decay of the update after ``n_averaged`` averaged states (see ``optim.ema_warmup``)."""
+    return min(decay, (1.0 + n_averaged) / (10.0 + n_averaged)) if warmup else decay
+
+
+def _warmup_ema_fn(decay: float) -> Callable[..., None]:
+    @torch.no_grad()
+    def update(averaged: list[Tensor], current: list[Tensor], n_averaged: Tensor) -> None:
+        # AveragedModel copies at the first update (n_averaged = 0) and calls this from n = 1 with
+        # one dtype per call; integer and bool buffers (masks, counters) take the current value.
+        if averaged[0].is_floating_point() or averaged[0].is_complex():
+            torch._foreach_lerp_(
+                averaged, current, 1.0 - ema_decay_at(decay, int(n_averaged), True)
+            )
+        else:
+            torch._foreach_copy_(averaged, current)
+
+    return update
+
+
+def make_ema(policy: nn.Module, decay: float | None, warmup: bool = True) -> AveragedModel | None:
+    """EMA of the weights and buffers (``None`` when ``decay`` is None); ``warmup``: the decay
+    ramps up as :func:`ema_decay_at`."""
     if decay is None:
         return None
     if not 0.0 < decay < 1.0:
         raise ValueError(f"optim.ema_decay must be in (0, 1), got {decay}")
-    return AveragedModel(policy, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
+    fn = _warmup_ema_fn(decay) if warmup else get_ema_multi_avg_fn(decay)
+    return AveragedModel(policy, multi_avg_fn=fn, use_buffers=True)
 
 
 def make_logger(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None) -> Any:

@@ -45,6 +45,10 @@ class OptimConfig:
     """Max global gradient norm (0 disables clipping)."""
     ema_decay: float | None = None
     """EMA of the weights (e.g. 0.999); null disables it."""
+    ema_warmup: bool = True
+    """Ramp the EMA decay as ``min(ema_decay, (1 + n) / (10 + n))`` after ``n`` updates (as
+    diffusers' ``EMAModel(use_ema_warmup)``/timm do), so a short run's EMA is not weighted towards
+    its first, near-random weights (with a constant 0.999 they still weigh 8% after 2500 steps)."""
 
 
 @dataclass

@@ -64,7 +64,7 @@ class TrainingRun:
         self.peak_lrs = [
             g["initial_lr"] for g in self.optimizer.param_groups
         ]  # set by the scheduler
-        self.ema = make_ema(self.policy, cfg.optim.ema_decay)
+        self.ema = make_ema(self.policy, cfg.optim.ema_decay, cfg.optim.ema_warmup)
         # A CPU generator: the shifts are a few ints per sample, and drawing them on the GPU would
         # cost a device sync every step (they are read back to slice the images).
         self.augment = RandomShift(

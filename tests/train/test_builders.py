@@ -151,3 +151,26 @@ def test_wrap_model_refuses_an_unknown_strategy_and_is_identity_for_one_process(
     assert wrap_model(model, DistContext(), "ddp") is model
     assert wrap_model(model, DistContext(), "fsdp") is model
     assert unwrap(model) is model
+
+
+@pytest.mark.parametrize("warmup", [True, False])
+def test_ema_follows_the_warmup_formula(warmup: bool) -> None:
+    """Weights w_0 (the copy), w_1, ...: the EMA after each update against the recurrence written
+    out here, e_n = d_n e_{n-1} + (1 - d_n) w_n with d_n = min(0.99, (1 + n) / (10 + n))."""
+    from mopa_rl.train.builders import make_ema
+
+    model = nn.Linear(1, 1, bias=False)
+    ema = make_ema(model, 0.99, warmup=warmup)
+    expected = None
+    for n, w in enumerate([3.0, -1.0, 2.0, 5.0, 0.5] + [1.0] * 300):
+        with torch.no_grad():
+            model.weight.fill_(w)
+        ema.update_parameters(model)
+        if n == 0:
+            expected = w
+        else:
+            d = min(0.99, (1 + n) / (10 + n)) if warmup else 0.99
+            expected = d * expected + (1 - d) * w
+        assert ema.module.weight.item() == pytest.approx(expected, rel=1e-5, abs=1e-6)
+    # With the ramp the first weights are forgotten; with a constant 0.99 they still weigh ~5%.
+    assert abs(ema.module.weight.item() - 1.0) < (1e-3 if warmup else 0.2)
