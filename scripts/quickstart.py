@@ -1,6 +1,6 @@
 """The main job on the embedded default (what ``make quickstart`` runs), on a CPU in minutes:
 
-1. MiniHAB SetTable demonstrations from the privileged experts (``scripts/make_demos.py``),
+1. MiniHAB demonstrations (the drawer skills of SetTable by default) from the privileged experts (``scripts/make_demos.py``),
 2. tiny MoPA imitation training on CPU (``scripts/train.py experiment=quickstart``),
 3. evaluation with the paper's protocol, scaled down (``scripts/evaluate.py``),
 
@@ -9,7 +9,7 @@ user would type (printed before it runs). Rerunning continues: demo generation r
 training run is kept (an unfinished one resumes), evaluation is redone.
 
     python scripts/quickstart.py                                   # defaults below
-    python scripts/quickstart.py demos_per_skill=20 train_steps=3000 eval_episodes=10
+    python scripts/quickstart.py suite=MiniHAB-SetTable demos_per_skill=20 eval_episodes=20
 """
 
 from __future__ import annotations
@@ -32,14 +32,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @dataclass
 class QuickstartConfig:
-    suite: str = "MiniHAB-SetTable"
-    demos_per_skill: int = 8
-    """Successful expert episodes per skill (7 skills: about 6 minutes on 2 cores)."""
-    train_steps: int = 1500
-    """Optimizer steps of the tiny model (batch 32)."""
+    suite: str = "MiniHAB-Drawer"
+    """MiniHAB-Drawer (Open and Close Drawer: what a CPU learns in minutes) or any suite / env
+    id, e.g. MiniHAB-SetTable (all seven skills: the loop runs, but minutes of training are far
+    from enough for Pick and Place; docs/results.md)."""
+    demos_per_skill: int = 20
+    """Successful expert episodes per skill (2 skills: about 3 minutes on 2 cores)."""
+    train_steps: int = 4000
+    """Optimizer steps of the tiny model (batch 32, experiment=quickstart)."""
     eval_runs: int = 1
-    eval_episodes: int = 4
-    """Held-out episodes per skill and run."""
+    eval_episodes: int = 10
+    """Held-out episodes per skill and run (the experts play the same seeds)."""
     max_steps: int = 200
     """Evaluation episode horizon (MS-HAB's 200 control steps)."""
     videos: int = 1

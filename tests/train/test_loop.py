@@ -65,9 +65,9 @@ def test_train_writes_checkpoints_and_logs(demo_dir: Path, cache_dir: Path, tmp_
     assert [s for s, _ in loss] == [2, 4, 6] and all(math.isfinite(v) and v > 0 for _, v in loss)
     final = float(re.search(r"final loss (\S+),", proc.stdout).group(1))
     assert loss[-1][1] == pytest.approx(final, abs=5e-5)  # the run's own final loss
-    # quickstart: lr 3e-4, 100 warmup steps: (s + 1) / 100 of the peak after step s
+    # quickstart: lr 1e-3, 200 warmup steps: (s + 1) / 200 of the peak after step s
     lr = _csv(out, "lr")
-    assert lr == [(s, pytest.approx(3e-4 * (s + 1) / 100)) for s in (2, 4, 6)]
+    assert lr == [(s, pytest.approx(1e-3 * (s + 1) / 200)) for s in (2, 4, 6)]
     # clipping is on by default (optim.grad_clip=1.0), so the norm is measured, not NaN
     assert all(math.isfinite(v) and v > 0 for _, v in _csv(out, "grad_norm"))
     # A save killed half-way leaves a hidden folder and link; the next start removes them. A
