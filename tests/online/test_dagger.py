@@ -96,6 +96,7 @@ def imitation_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]
         "data.batch_size=4",
         "train.steps=4",
         "train.progress=false",
+        "optim.ema_decay=null",  # a checkpoint without EMA weights (the quickstart preset has them)
         f"out={run}",
     ]
     proc = subprocess.run(
