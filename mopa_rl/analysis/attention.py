@@ -37,6 +37,7 @@ from tensordict import TensorDictBase
 
 from mopa_rl.keys import INSTRUCTION_KEY
 from mopa_rl.models import MoPAPolicy
+from mopa_rl.models.vision_attention import set_text_attn_implementation
 
 __all__ = [
     "BRANCHES",
@@ -82,7 +83,7 @@ class AttentionRecorder:
     def __enter__(self) -> AttentionRecorder:
         text_config = self.backbone.config.text_config
         self._previous = text_config._attn_implementation
-        self.backbone.set_attn_implementation({"text_config": "eager"})
+        set_text_attn_implementation(self.backbone, "eager")
         for i in self.layers:
             attn = self.decoder_layers[i].self_attn
             self._handles.append(attn.register_forward_hook(self._hook(i)))
@@ -92,7 +93,7 @@ class AttentionRecorder:
         for h in self._handles:
             h.remove()
         self._handles.clear()
-        self.backbone.set_attn_implementation({"text_config": self._previous})
+        set_text_attn_implementation(self.backbone, self._previous)
 
     def _hook(self, layer: int) -> Any:
         def hook(module: Any, args: Any, output: tuple[torch.Tensor, torch.Tensor | None]) -> None:

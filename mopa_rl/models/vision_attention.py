@@ -22,7 +22,12 @@ import torch
 import torch.nn.functional as F
 from transformers import AttentionInterface
 
-__all__ = ["PACKED_VISION_ATTENTION", "packed_sdpa_attention", "use_packed_vision_attention"]
+__all__ = [
+    "PACKED_VISION_ATTENTION",
+    "packed_sdpa_attention",
+    "set_text_attn_implementation",
+    "use_packed_vision_attention",
+]
 
 #: The registered name; it must contain "flash" for Qwen3-VL's vision attention to pass
 #: ``cu_seqlens`` in one call rather than loop over images.
@@ -89,3 +94,18 @@ def use_packed_vision_attention(model: torch.nn.Module) -> None:
     vision = model.config.vision_config
     if vision._attn_implementation == "sdpa":
         vision._attn_implementation = PACKED_VISION_ATTENTION
+
+
+def set_text_attn_implementation(model: torch.nn.Module, implementation: str) -> None:
+    """``model.set_attn_implementation({"text_config": implementation})`` for a model whose vision
+    tower may use the packed attention: transformers re-validates every sub-config's name and
+    would look for a flash-attention kernel behind it, so the vision tower is shown as SDPA during
+    the call and restored after it."""
+    vision = model.config.vision_config
+    current = vision._attn_implementation
+    if current == PACKED_VISION_ATTENTION:
+        vision._attn_implementation = "sdpa"
+    try:
+        model.set_attn_implementation({"text_config": implementation})
+    finally:
+        vision._attn_implementation = current

@@ -17,6 +17,7 @@ from mopa_rl.analysis.attention import (
 )
 from mopa_rl.analysis.reports import branch_labels
 from mopa_rl.models.queries import perception_attention_mask
+from mopa_rl.models.vision_attention import PACKED_VISION_ATTENTION
 
 N_TOK = 16  # 128 px, patch 16, merge 2: 4 x 4 merged tokens per camera
 
@@ -101,11 +102,12 @@ def test_recorder_changes_nothing_and_cleans_up(policy_factory, batch_factory) -
         with AttentionRecorder(backbone, layers=[-1], mean_heads=True) as rec:
             recorded = policy.encode(td)
             assert backbone.config.text_config._attn_implementation == "eager"
+            assert backbone.config.vision_config._attn_implementation == PACKED_VISION_ATTENTION
         assert list(rec.pop()) == [1] and rec.layers == [1]
     for key in ("manip_query_states", "mobile_query_states"):
         torch.testing.assert_close(recorded[key], plain[key], atol=1e-5, rtol=1e-5)
     assert backbone.config.text_config._attn_implementation == "sdpa"
-    assert backbone.config.vision_config._attn_implementation == "sdpa"
+    assert backbone.config.vision_config._attn_implementation == PACKED_VISION_ATTENTION
     assert all(not layer.self_attn._forward_hooks for layer in backbone.language_model.layers)
 
 
