@@ -1,6 +1,7 @@
 """The main job on the embedded default (what ``make quickstart`` runs), on a CPU in minutes:
 
-1. MiniHAB demonstrations (the drawer skills of SetTable by default) from the privileged experts (``scripts/make_demos.py``),
+1. MiniHAB demonstrations from the privileged experts (``scripts/make_demos.py``; by default the
+   drawer skills of SetTable),
 2. tiny MoPA imitation training on CPU (``scripts/train.py experiment=quickstart``),
 3. evaluation with the paper's protocol, scaled down (``scripts/evaluate.py``),
 
@@ -37,7 +38,7 @@ class QuickstartConfig:
     id, e.g. MiniHAB-SetTable (all seven skills: the loop runs, but minutes of training are far
     from enough for Pick and Place; docs/results.md)."""
     demos_per_skill: int = 20
-    """Successful expert episodes per skill (2 skills: about 3 minutes on 2 cores)."""
+    """Successful expert episodes per skill (2 skills: 4.6 minutes measured on shared cores)."""
     train_steps: int = 4000
     """Optimizer steps of the tiny model (batch 32, experiment=quickstart)."""
     eval_runs: int = 1
