@@ -1,6 +1,6 @@
 """Reader for the MS-HAB / ManiSkill trajectory format (``<name>.h5`` + ``<name>.json``).
 
-Layout (REFERENCE section 3): one ``traj_<episode_id>`` group per episode with ``T + 1``
+Layout (docs/formats.md section 2): one ``traj_<episode_id>`` group per episode with ``T + 1``
 observations (``obs/agent/{qpos,qvel}``, ``obs/extra/...``, ``obs/sensor_data/<cam>/rgb``) and
 ``T`` actions and flags (``actions``, ``terminated``, ``truncated``, ``success``, ``fail``); the json
 holds ``env_info`` and ``episodes[]``. The reader streams: opening a file reads only h5 metadata

@@ -63,7 +63,7 @@ class StateField:
         return f"obs/{self.group}/{self.name}"
 
 
-#: The 42-D state, in order (REFERENCE section 3): qpos 12 + qvel 12 (virtual base joints
+#: The 42-D state, in order (docs/formats.md section 1): qpos 12 + qvel 12 (virtual base joints
 #: removed) + tcp pose 7 + object pose 7 + goal position 3 + is_grasped 1.
 STATE_FIELDS: tuple[StateField, ...] = (
     StateField("agent", "qpos", 12),

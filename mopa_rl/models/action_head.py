@@ -1,6 +1,6 @@
 """The joint action head ``G_psi``: projectors, branch encoders, MoT decoder, velocity heads.
 
-For each velocity evaluation (paper Eqs. 3-6):
+For each velocity evaluation (paper Eqs. 3-5 and 7):
 
 - query streams start from ``Phi^q(H^q)`` (re-initialized every evaluation, never carried over);
 - branch ``k`` starts from ``[E_s^k(s) + e_s^k, E_a^k(A_tau^k, tau) + E_pos^k]`` (1 + H tokens);

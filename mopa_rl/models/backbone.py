@@ -83,7 +83,7 @@ def qwen3vl_2b_config() -> Qwen3VLConfig:
     24, deepstack [5, 11, 17]; ~2.1B parameters), built in code for random-init benchmarks.
 
     Values follow the released ``Qwen/Qwen3-VL-2B-Instruct`` config as summarized in
-    REFERENCE.md section 5; a real checkpoint directory always wins (preset ``qwen3vl-2b``).
+    docs/formats.md section 3; a real checkpoint directory always wins (preset ``qwen3vl-2b``).
     """
     config = Qwen3VLConfig(
         text_config={

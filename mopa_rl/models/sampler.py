@@ -1,4 +1,4 @@
-"""Synchronous Euler integration of the coupled flow (paper Eq. 8).
+"""Synchronous Euler integration of the coupled flow (paper Eq. 9).
 
 Convention (the paper's): ``tau = 0`` is noise, ``tau = 1`` is data. Both chunks start from
 independent Gaussian noise and take ``N`` steps of size ``1/N`` at ``tau_n = n / N``; both

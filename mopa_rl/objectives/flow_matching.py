@@ -1,4 +1,4 @@
-"""Coupled conditional flow matching (paper Eq. 7) as a TorchRL ``LossModule``.
+"""Coupled conditional flow matching (paper Eq. 8) as a TorchRL ``LossModule``.
 
 Convention (paper's; openpi/LeRobot pi0 use the opposite): ``tau = 0`` is noise, ``tau = 1`` is
 data. Per sample, one ``tau`` shared by both branches; independent noise ``A_0^k ~ N(0, I)``;
