@@ -63,15 +63,15 @@ ConfigStore.instance().store(name="bench_online_schema", node=BenchOnlineConfig)
 def _policy(cfg: BenchOnlineConfig) -> Any:
     import torch
 
+    from mopa_rl.checkpoints import load_trained_policy
     from mopa_rl.models import MoPAPolicy, make_chunk_executor, make_policy
     from mopa_rl.models.config import PolicyConfig
-    from mopa_rl.train.checkpoint import resolve_checkpoint
 
     torch.manual_seed(0)
     if cfg.checkpoint is None:
         policy = make_policy(PolicyConfig())
     else:
-        policy = MoPAPolicy.load(resolve_checkpoint(cfg.checkpoint), device="cpu")
+        policy = load_trained_policy(cfg.checkpoint, device="cpu", expected=MoPAPolicy)
     return make_chunk_executor(policy.eval())
 
 

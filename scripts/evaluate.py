@@ -21,9 +21,11 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 from tqdm.auto import tqdm
 
+from mopa_rl.checkpoints import CHECKPOINTS, POLICY_CONFIG, resolve
 from mopa_rl.eval.protocol import evaluate_suite, suite_skills
 from mopa_rl.eval.report import markdown_table, write_report
 from mopa_rl.eval.runner import PolicySpec
+from mopa_rl.models.checkpoint import read_policy_config
 
 
 @dataclass
@@ -59,19 +61,6 @@ class EvaluateConfig:
 ConfigStore.instance().store(name="evaluate_schema", node=EvaluateConfig)
 
 
-def resolve_checkpoint(path: str | None) -> Path:
-    """A checkpoint directory from a run directory or a checkpoint directory."""
-    if path is None:
-        raise ValueError("policy=checkpoint needs checkpoint=RUN_DIR (or a checkpoint directory)")
-    p = Path(path)
-    for candidate in (p, p / "checkpoints" / "last"):
-        if (candidate / "model.safetensors").is_file() and (candidate / "config.json").is_file():
-            return candidate.resolve()
-    raise FileNotFoundError(
-        f"checkpoint={path!r}: neither it nor {p / 'checkpoints' / 'last'} holds model.safetensors + config.json"
-    )
-
-
 def _run(cfg: EvaluateConfig, spec: PolicySpec, out: Path, name: str) -> Any:
     total = len(suite_skills(cfg.suite)) * cfg.runs * cfg.episodes
     with tqdm(total=total, desc=f"eval {name}", unit="ep", dynamic_ncols=True) as bar:
@@ -102,8 +91,8 @@ def main(dcfg: Any) -> None:
     out = Path(cfg.out)
     specs = []
     if cfg.policy == "checkpoint":
-        ckpt = resolve_checkpoint(cfg.checkpoint)
-        name = ckpt.parent.parent.name if ckpt.parent.name == "checkpoints" else ckpt.name
+        ckpt = resolve(cfg.checkpoint)  # a run, checkpoint, last, best or policy folder
+        name = ckpt.parent.parent.name if ckpt.parent.name == CHECKPOINTS else ckpt.name
         dims = _check_assist(cfg, ckpt)
         spec = PolicySpec(
             "checkpoint", str(ckpt), cfg.ema, cfg.n_exec, dims, cfg.expert_prob, cfg.noise_scale
@@ -141,27 +130,22 @@ def main(dcfg: Any) -> None:
 
 def _model_label(ckpt: Path) -> str:
     """``MoPA`` or ``state-MLP``, from the checkpoint's config (older ones are MoPA's)."""
-    import json
-
-    arch = json.loads((ckpt / "config.json").read_text())["policy"].get("architecture", "mopa")
+    arch = read_policy_config(ckpt)[0].architecture
     return {"state_mlp": "state-MLP"}.get(arch, "MoPA")
 
 
 def _check_assist(cfg: EvaluateConfig, ckpt: Path) -> tuple[int, ...]:
     """``expert_dims`` as a tuple, checked against the checkpoint's action size."""
-    import json
-
     if not 0.0 <= cfg.expert_prob <= 1.0:
         raise ValueError(f"expert_prob must be in [0, 1], got {cfg.expert_prob}")
     if not cfg.expert_dims:
         return ()
-    embodiment = json.loads((ckpt / "config.json").read_text()).get("embodiment", {})
-    size = len(embodiment.get("action_names", ())) or None
+    size = read_policy_config(ckpt)[1].action_dim
     bad = [d for d in cfg.expert_dims if d < 0 or (size is not None and d >= size)]
     if bad or len(set(cfg.expert_dims)) != len(cfg.expert_dims):
         raise ValueError(
             f"expert_dims={list(cfg.expert_dims)}: need distinct indices in 0..{(size or 1) - 1} "
-            f"of the whole-body action ({ckpt / 'config.json'})"
+            f"of the whole-body action ({ckpt / POLICY_CONFIG})"
         )
     return tuple(cfg.expert_dims)
 

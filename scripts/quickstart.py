@@ -15,7 +15,6 @@ training run is kept (an unfinished one resumes), evaluation is redone.
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -27,6 +26,8 @@ from typing import Any
 import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
+
+from mopa_rl.checkpoints import CHECKPOINTS, LAST, checkpoint_meta, latest_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,8 +70,8 @@ def _stage(title: str, args: list[str]) -> float:
 
 
 def _train_done(run: Path, steps: int) -> bool:
-    meta = run / "checkpoints" / "last" / "meta.json"
-    return meta.is_file() and json.loads(meta.read_text()).get("step") == steps
+    last = latest_checkpoint(run)
+    return last is not None and checkpoint_meta(last).get("step") == steps
 
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="quickstart")
@@ -105,7 +106,7 @@ def main(dcfg: Any) -> None:
         )
         times["train"] = 0.0
     else:
-        resume = ["resume=true"] if (run / "checkpoints" / "last").exists() else []
+        resume = ["resume=true"] if latest_checkpoint(run) is not None else []
         times["train"] = _stage(
             f"2/3 tiny MoPA imitation training, {cfg.train_steps} steps on CPU", train_args + resume
         )
@@ -132,7 +133,7 @@ def main(dcfg: Any) -> None:
     print(f"[quickstart] where episodes fail: {evals / 'breakdown.png'}")
     print(f"[quickstart] training-loss curve: {run / 'loss.png'}")
     print(f"[quickstart] videos (head | hand | third person): {evals / 'videos'}")
-    print(f"[quickstart] checkpoint: {run / 'checkpoints' / 'last'}; training log: {run / 'logs'}")
+    print(f"[quickstart] checkpoint: {run / CHECKPOINTS / LAST}; training log: {run / 'logs'}")
 
 
 if __name__ == "__main__":

@@ -29,6 +29,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mopa_rl.checkpoints import RUN_CONFIG, checkpoint_meta, latest_checkpoint
+
 from .io import write_json, write_text
 
 __all__ = [
@@ -162,10 +164,10 @@ class VariantOutcome:
 
 def _train_finished(run_dir: Path) -> bool | None:
     """True: the last checkpoint is the run's final step; False: unfinished; None: no checkpoint."""
-    meta = run_dir / "checkpoints" / "last" / "meta.json"
-    if not meta.is_file():
+    last = latest_checkpoint(run_dir)
+    if last is None:
         return None
-    info = json.loads(meta.read_text())
+    info = checkpoint_meta(last)
     return info["step"] >= info["config"]["train"]["steps"]
 
 
@@ -268,7 +270,7 @@ def variant_metrics(vdir: Path) -> dict[str, Any]:
             e = json.loads(line)
             returns.setdefault(e["skill"], []).append(float(e["ret"]))
     per_skill_return = {k: sum(v) / len(v) for k, v in returns.items()}
-    cfg = json.loads((vdir / "train" / "config.json").read_text())
+    cfg = json.loads((vdir / "train" / RUN_CONFIG).read_text())
     return {
         "success": float(results["mean"]),
         "mean_return": sum(per_skill_return.values()) / len(per_skill_return),

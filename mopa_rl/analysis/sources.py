@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 from tensordict import NonTensorStack, TensorDict, TensorDictBase
 
+from mopa_rl.checkpoints import load_trained_policy, resolve
 from mopa_rl.keys import INSTRUCTION_KEY, STATE_KEY, image_key
 
 if TYPE_CHECKING:  # the model stack (transformers) loads only when a policy is
@@ -58,19 +59,8 @@ def load_policy(
     Returns:
         ``(policy, checkpoint directory)``.
     """
-    if not checkpoint:
-        raise ValueError("checkpoint=... is required: a training run or a checkpoint directory")
-    path = Path(checkpoint)
-    if not path.exists():
-        raise FileNotFoundError(f"checkpoint={checkpoint!r} does not exist")
-    from mopa_rl.eval.runner import PolicySpec, _load_actor
-    from mopa_rl.train.checkpoint import resolve_checkpoint
-
-    if (path / "model.safetensors").is_file() and (path / "config.json").is_file():
-        ckpt = path  # a checkpoint or a bare policy directory (MoPAPolicy.save, no meta.json)
-    else:
-        ckpt = resolve_checkpoint(path)  # raises naming checkpoint=...
-    return _load_actor(PolicySpec("checkpoint", str(ckpt), ema), device), ckpt.resolve()
+    ckpt = resolve(checkpoint)  # raises naming checkpoint=...
+    return load_trained_policy(ckpt, ema=ema, device=device), ckpt
 
 
 # -- demo datasets ------------------------------------------------------------------------------

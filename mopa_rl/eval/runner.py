@@ -31,6 +31,7 @@ from typing import Any
 import torch
 
 from mopa_rl import keys
+from mopa_rl.checkpoints import load_trained_policy
 
 from .breakdown import CheckTracker
 from .report import EpisodeResult
@@ -73,17 +74,9 @@ class PolicySpec:
 def _load_actor(spec: PolicySpec, device: str) -> Any:
     if spec.kind != "checkpoint":
         return None
-    from mopa_rl.models import load_policy
-
-    policy = load_policy(spec.path, device=device)
-    ema = Path(spec.path) / "ema.safetensors"
-    if spec.ema and ema.is_file():
-        from safetensors.torch import load_file
-
-        weights = {k: v for k, v in load_file(ema).items() if k != "n_averaged"}
-        policy.load_state_dict(weights, strict=True)
+    policy = load_trained_policy(spec.path, ema=spec.ema, device=device)
     policy.noise_scale = spec.noise_scale
-    return policy.eval()
+    return policy
 
 
 def _actor_for(

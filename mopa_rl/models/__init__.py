@@ -1,13 +1,14 @@
 """MoPA model: Qwen3-VL backbone adapter, query banks, structured MoT decoder, policy; and the
 state-only baseline (:class:`StateMLPPolicy`), both :class:`FlowPolicy` subclasses.
 
-Entry points: :func:`make_policy` (config -> policy), :func:`load_policy` /
-:meth:`MoPAPolicy.load` (checkpoint directory -> policy), :func:`make_chunk_executor`
-(receding-horizon execution of chunks), :class:`MoTDecoder` (the decoder alone).
+Entry points: :func:`make_policy` (config -> policy), :func:`load_policy` (policy folder ->
+policy; training runs and EMA weights: :func:`mopa_rl.checkpoints.load_trained_policy`),
+:func:`make_chunk_executor` (receding-horizon execution of chunks), :class:`MoTDecoder` (the
+decoder alone).
 Hydra users call :func:`register_configs` before composing ``configs/model/*.yaml``.
 """
 
-from mopa_rl.models.checkpoint import load_policy, save_policy
+from mopa_rl.models.checkpoint import save_policy
 from mopa_rl.models.chunking import make_chunk_executor
 from mopa_rl.models.config import (
     BackboneConfig,
@@ -16,7 +17,7 @@ from mopa_rl.models.config import (
     PolicyConfig,
     register_configs,
 )
-from mopa_rl.models.factory import make_policy
+from mopa_rl.models.factory import load_policy, make_policy
 from mopa_rl.models.flow_policy import FlowPolicy
 from mopa_rl.models.mot import MoTDecoder
 from mopa_rl.models.policy import MoPAPolicy

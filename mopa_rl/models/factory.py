@@ -1,17 +1,26 @@
-"""``make_policy``: config -> a policy (:class:`~mopa_rl.models.policy.MoPAPolicy`, or the
-:class:`~mopa_rl.models.state_mlp.StateMLPPolicy` baseline), chosen by ``cfg.architecture``."""
+"""Building policies: ``make_policy`` (config -> a new policy) and ``load_policy`` (policy folder ->
+the saved policy), a :class:`~mopa_rl.models.policy.MoPAPolicy` or the
+:class:`~mopa_rl.models.state_mlp.StateMLPPolicy` baseline, chosen by ``cfg.architecture``."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import torch
-from transformers import PreTrainedTokenizerBase, Qwen3VLModel
+from safetensors.torch import load_file
+from transformers import AutoTokenizer, PreTrainedTokenizerBase, Qwen3VLConfig, Qwen3VLModel
 
 from mopa_rl.embodiment import Embodiment, get_embodiment
 from mopa_rl.models.action_head import Perception2Action
-from mopa_rl.models.backbone import load_backbone
+from mopa_rl.models.backbone import build_backbone, configure_training, load_backbone
+from mopa_rl.models.checkpoint import (
+    BACKBONE_CONFIG,
+    TOKENIZER_DIR,
+    WEIGHTS,
+    read_policy_config,
+)
 from mopa_rl.models.config import PolicyConfig, to_policy_config
 from mopa_rl.models.flow_policy import FlowPolicy
 from mopa_rl.models.policy import MoPAPolicy
@@ -19,7 +28,7 @@ from mopa_rl.models.queries import DualPerceptualStreams
 from mopa_rl.models.state_mlp import StateMLPPolicy
 from mopa_rl.normalization import NormStats
 
-__all__ = ["assemble_policy", "make_policy"]
+__all__ = ["assemble_policy", "load_policy", "make_policy"]
 
 _DTYPE = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
@@ -73,3 +82,40 @@ def assemble_policy(
     perception.to(dtype)
     head.to(dtype)
     return MoPAPolicy(cfg, perception, head, embodiment, norm_stats)
+
+
+def load_policy(
+    path: str | Path,
+    device: torch.device | str | None = None,
+    expected: type[FlowPolicy] | None = None,
+) -> FlowPolicy:
+    """Rebuild the policy saved in folder ``path`` (``FlowPolicy.save``) with its weights (strict).
+
+    Training runs, EMA weights and ``last`` / ``best`` links: :func:`mopa_rl.checkpoints.load_trained_policy`.
+
+    Args:
+        path: a policy folder (``config.json``, ``model.safetensors``, for MoPA the backbone
+            config and tokenizer).
+        device: where to put the policy.
+        expected: a class the saved policy must be an instance of.
+
+    Raises:
+        TypeError: the folder holds another architecture than ``expected``.
+    """
+    path = Path(path)
+    cfg, embodiment = read_policy_config(path)
+    if cfg.architecture == "state_mlp":
+        policy: FlowPolicy = StateMLPPolicy(cfg, embodiment)
+    else:
+        tokenizer = AutoTokenizer.from_pretrained(path / TOKENIZER_DIR)
+        config = Qwen3VLConfig.from_json_file(path / BACKBONE_CONFIG)
+        backbone = build_backbone(config, cfg.backbone)
+        configure_training(backbone, cfg.backbone)
+        policy = assemble_policy(cfg, backbone, tokenizer, embodiment)
+    if expected is not None and not isinstance(policy, expected):
+        raise TypeError(
+            f"{path} holds a {type(policy).__name__} (architecture {cfg.architecture!r}), "
+            f"not a {expected.__name__}"
+        )
+    policy.load_state_dict(load_file(path / WEIGHTS), strict=True)
+    return policy.to(device) if device is not None else policy

@@ -21,6 +21,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from mopa_rl.embodiment import Embodiment
 from mopa_rl.keys import ACTION_CHUNK_KEY, ACTION_KEY, STATE_KEY
+from mopa_rl.models.checkpoint import save_policy
 from mopa_rl.models.config import PolicyConfig
 from mopa_rl.models.sampler import euler_sample
 from mopa_rl.normalization import Normalizer, NormStats
@@ -141,23 +142,9 @@ class FlowPolicy(TensorDictModuleBase):
     # -- persistence --------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
         """Write weights (safetensors), config (json) and, for MoPA, the backbone config and
-        tokenizer files to directory ``path``."""
-        from mopa_rl.models.checkpoint import save_policy
-
+        tokenizer files to directory ``path``; :func:`mopa_rl.models.load_policy` reads it back
+        (:func:`mopa_rl.checkpoints.load_trained_policy` also takes training runs)."""
         save_policy(self, path)
-
-    @classmethod
-    def load(cls, path: str | Path, device: torch.device | str | None = None) -> FlowPolicy:
-        """Rebuild a policy saved with :meth:`save` (its architecture is read from the config)."""
-        from mopa_rl.models.checkpoint import load_policy
-
-        policy = load_policy(path, device)
-        if not isinstance(policy, cls):
-            raise TypeError(
-                f"{path} holds a {type(policy).__name__} "
-                f"(architecture {policy.cfg.architecture!r}), not a {cls.__name__}"
-            )
-        return policy
 
 
 def _check_stats(

@@ -21,11 +21,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["BEST_LINK", "best_index", "keep_best", "patience_exhausted", "prune_kept", "score"]
+from mopa_rl.checkpoints import BEST_LINK, KEPT_CHECKPOINT, WEIGHTS
 
-#: ``OUT/<this>`` points at the best iteration's checkpoint.
-BEST_LINK = "best"
-_KEPT = "checkpoint"  # OUT/iter_k/<this>: the kept copy
+__all__ = ["BEST_LINK", "best_index", "keep_best", "patience_exhausted", "prune_kept", "score"]
 
 
 def _macro_return(report: Mapping[str, Any]) -> float:
@@ -79,14 +77,14 @@ def keep_best(out: Path, iteration: int, checkpoint: Path) -> Path:
     the new best is recorded: a run killed in between still has the recorded best's copy, and
     calling this again for it repairs the link.
     """
-    kept = out / f"iter_{iteration}" / _KEPT
+    kept = out / f"iter_{iteration}" / KEPT_CHECKPOINT
     if not kept.is_dir():
-        if not (checkpoint / "model.safetensors").is_file():
+        if not (checkpoint / WEIGHTS).is_file():
             raise FileNotFoundError(
-                f"the best iteration's checkpoint {checkpoint} is gone (no model.safetensors); "
+                f"the best iteration's checkpoint {checkpoint} is gone (no {WEIGHTS}); "
                 f"cannot keep it as {kept}"
             )
-        tmp = kept.with_name(f".{_KEPT}.tmp")
+        tmp = kept.with_name(f".{KEPT_CHECKPOINT}.tmp")
         shutil.rmtree(tmp, ignore_errors=True)
         kept.parent.mkdir(parents=True, exist_ok=True)
         shutil.copytree(checkpoint, tmp, copy_function=_link_or_copy)
@@ -102,6 +100,6 @@ def keep_best(out: Path, iteration: int, checkpoint: Path) -> Path:
 def prune_kept(out: Path, iteration: int) -> None:
     """Remove the kept checkpoint copies of every iteration but ``iteration`` (former bests, or
     one a killed run kept for an iteration it never recorded)."""
-    for old in out.glob(f"iter_*/{_KEPT}"):
+    for old in out.glob(f"iter_*/{KEPT_CHECKPOINT}"):
         if old.parent.name != f"iter_{iteration}":
             shutil.rmtree(old, ignore_errors=True)

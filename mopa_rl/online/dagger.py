@@ -35,7 +35,7 @@ from typing import Any
 from omegaconf import MISSING, OmegaConf
 from tensordict import TensorDict
 
-from mopa_rl.train.checkpoint import resolve_checkpoint
+from mopa_rl.checkpoints import CHECKPOINTS, checkpoint_meta, latest_checkpoint, resolve, run_config
 
 from .best import BEST_LINK, best_index, keep_best, patience_exhausted, prune_kept, score
 
@@ -125,10 +125,8 @@ def _train_config(cfg: DaggerConfig, ckpt: Path, out: Path) -> Any:
     """The imitation run's config, retargeted at the DAgger run (append folder, step budget)."""
     from mopa_rl.train.config import TrainConfig
 
-    meta = json.loads((ckpt / "meta.json").read_text())
-    if "config" not in meta:
-        raise KeyError(f"{ckpt / 'meta.json'}: no 'config' entry (not a scripts/train.py run?)")
-    base = OmegaConf.merge(OmegaConf.structured(TrainConfig), meta["config"])
+    meta = checkpoint_meta(ckpt)
+    base = OmegaConf.merge(OmegaConf.structured(TrainConfig), run_config(ckpt))
     tc: TrainConfig = OmegaConf.to_object(base)
     scale = _lr_scale_at(tc, int(meta.get("step", tc.train.steps)))
     tc.out, tc.resume, tc.suite = str(out / "train"), True, cfg.suite
@@ -178,14 +176,14 @@ class DaggerRun:
             # The starting point is fixed when a run begins: the same checkpoint= argument
             # continues it even if that imitation run has written newer checkpoints since.
             same = state.get("checkpoint_arg") == self.cfg.checkpoint
-            if not same and state["checkpoint"] != str(resolve_checkpoint(self.cfg.checkpoint)):
+            if not same and state["checkpoint"] != str(resolve(self.cfg.checkpoint)):
                 raise ValueError(
                     f"{self.out} continues a DAgger run from {state['checkpoint']}, not "
                     f"checkpoint={self.cfg.checkpoint}; choose another out="
                 )
             return state
         return {
-            "checkpoint": str(resolve_checkpoint(self.cfg.checkpoint)),
+            "checkpoint": str(resolve(self.cfg.checkpoint)),
             "checkpoint_arg": self.cfg.checkpoint,
             "finished": 0,
             "appended_episodes": 0,
@@ -241,7 +239,7 @@ class DaggerRun:
         clean = not seen.get("dirty") and seen["episodes"] == self.state["appended_episodes"]
         if self.state["finished"] == 0:
             # Nothing finished: start the train folder and the appended rows afresh.
-            shutil.rmtree(Path(tc.out) / "checkpoints", ignore_errors=True)
+            shutil.rmtree(Path(tc.out) / CHECKPOINTS, ignore_errors=True)
             clean = clean and seen["episodes"] == 0
         if not clean:
             shutil.rmtree(append, ignore_errors=True)
@@ -250,7 +248,6 @@ class DaggerRun:
     # -- the loop ---------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         from mopa_rl.train.builders import make_logger
-        from mopa_rl.train.checkpoint import latest_checkpoint
         from mopa_rl.train.distributed import init_distributed, shutdown
         from mopa_rl.train.loop import fit, run_meta
         from mopa_rl.train.run import TrainingRun

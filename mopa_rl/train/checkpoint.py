@@ -1,6 +1,7 @@
-"""Training checkpoints: atomic, resumable, and loadable without unpickling code.
+"""Writing training checkpoints: atomic, resumable, and loadable without unpickling code.
 
-A checkpoint is a directory ``<run>/checkpoints/step_<N>/`` holding
+The layout is :mod:`mopa_rl.checkpoints`' (which also finds and loads checkpoints). A checkpoint is
+a directory ``<run>/checkpoints/step_<N>/`` holding
 
 - the policy exactly as :func:`mopa_rl.models.checkpoint.save_policy` writes it
   (``config.json``, ``backbone_config.json``, ``tokenizer/``, ``model.safetensors`` with the
@@ -29,20 +30,26 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
+
+from mopa_rl.checkpoints import (
+    EMA_WEIGHTS,
+    LAST,
+    META,
+    STEP_PREFIX,
+    TRAINER_STATE,
+    checkpoints_dir,
+    step_dir,
+)
+from mopa_rl.models.checkpoint import save_policy
 
 __all__ = [
     "capture_rng_state",
     "clean_partial_checkpoints",
-    "latest_checkpoint",
-    "load_ema_state",
     "load_trainer_state",
-    "resolve_checkpoint",
     "restore_rng_state",
     "save_checkpoint",
 ]
-
-_STEP_PREFIX = "step_"
 
 
 def capture_rng_state() -> dict[str, Any]:
@@ -88,33 +95,8 @@ def _python_state_to_plain(state: tuple) -> list:
 
 
 def _step_dirs(ckpt_root: Path) -> list[Path]:
-    dirs = [p for p in ckpt_root.glob(f"{_STEP_PREFIX}*") if p.is_dir() and not p.is_symlink()]
-    return sorted(dirs, key=lambda p: int(p.name[len(_STEP_PREFIX) :]))
-
-
-def latest_checkpoint(run_dir: str | Path) -> Path | None:
-    """The directory ``<run>/checkpoints/last`` resolves to, or ``None`` when there is none."""
-    last = Path(run_dir) / "checkpoints" / "last"
-    if last.is_symlink() or last.exists():
-        target = last.resolve()
-        if (target / "trainer_state.pt").is_file():
-            return target
-        raise FileNotFoundError(f"{last} points to {target}, which is not a complete checkpoint")
-    return None
-
-
-def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint folder given itself or a training run folder (its newest checkpoint)."""
-    p = Path(path)
-    if (p / "model.safetensors").is_file() and (p / "meta.json").is_file():
-        return p
-    last = latest_checkpoint(p) if p.is_dir() else None
-    if last is None:
-        raise FileNotFoundError(
-            f"checkpoint={path}: neither a checkpoint folder (model.safetensors + meta.json) nor a "
-            "training run with checkpoints/last"
-        )
-    return last
+    dirs = [p for p in ckpt_root.glob(f"{STEP_PREFIX}*") if p.is_dir() and not p.is_symlink()]
+    return sorted(dirs, key=lambda p: int(p.name[len(STEP_PREFIX) :]))
 
 
 def _fsync_tree(path: Path) -> None:
@@ -146,22 +128,20 @@ def save_checkpoint(
         meta: JSON-serialisable run information (the resolved config, ...).
         keep_last: number of step directories kept (older ones are deleted); at least 1.
     """
-    from mopa_rl.models.checkpoint import save_policy
-
-    root = Path(run_dir) / "checkpoints"
+    root = checkpoints_dir(run_dir)
     root.mkdir(parents=True, exist_ok=True)
-    final = root / f"{_STEP_PREFIX}{step:08d}"
+    final = step_dir(run_dir, step)
     tmp = root / f".tmp-{final.name}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     save_policy(policy, tmp, None if policy_state is None else dict(policy_state))
     if ema_state is not None:
         save_file(
             {k: v.detach().contiguous().cpu() for k, v in ema_state.items()},
-            tmp / "ema.safetensors",
+            tmp / EMA_WEIGHTS,
         )
-    torch.save(dict(trainer_state, step=step), tmp / "trainer_state.pt")
+    torch.save(dict(trainer_state, step=step), tmp / TRAINER_STATE)
     info = {"step": step, "time": time.time(), **dict(meta or {})}
-    (tmp / "meta.json").write_text(json.dumps(info, indent=1, default=str))
+    (tmp / META).write_text(json.dumps(info, indent=1, default=str))
     _fsync_tree(tmp)
     if final.exists():  # re-saving the same step (e.g. the final step after a periodic save)
         shutil.rmtree(final)
@@ -170,7 +150,7 @@ def save_checkpoint(
     if link_tmp.is_symlink() or link_tmp.exists():
         link_tmp.unlink()
     os.symlink(final.name, link_tmp)
-    os.replace(link_tmp, root / "last")
+    os.replace(link_tmp, root / LAST)
     for old in _step_dirs(root)[: -max(keep_last, 1)]:
         shutil.rmtree(old, ignore_errors=True)
     return final
@@ -178,7 +158,7 @@ def save_checkpoint(
 
 def clean_partial_checkpoints(run_dir: str | Path) -> list[Path]:
     """Delete temporary directories left by a run killed while saving; returns what was removed."""
-    root = Path(run_dir) / "checkpoints"
+    root = checkpoints_dir(run_dir)
     removed = [p for p in root.glob(".tmp-*")] + [p for p in root.glob(".last-*")]
     for p in removed:
         if p.is_symlink() or p.is_file():
@@ -190,13 +170,7 @@ def clean_partial_checkpoints(run_dir: str | Path) -> list[Path]:
 
 def load_trainer_state(ckpt_dir: str | Path) -> dict[str, Any]:
     """The trainer state of a checkpoint (``weights_only``: no code is unpickled)."""
-    path = Path(ckpt_dir) / "trainer_state.pt"
+    path = Path(ckpt_dir) / TRAINER_STATE
     if not path.is_file():
-        raise FileNotFoundError(f"{ckpt_dir} is not a training checkpoint (no trainer_state.pt)")
+        raise FileNotFoundError(f"{ckpt_dir} is not a training checkpoint (no {TRAINER_STATE})")
     return torch.load(path, map_location="cpu", weights_only=True)
-
-
-def load_ema_state(ckpt_dir: str | Path) -> dict[str, torch.Tensor] | None:
-    """EMA weights of a checkpoint, or ``None`` when the run had no EMA."""
-    path = Path(ckpt_dir) / "ema.safetensors"
-    return load_file(path) if path.is_file() else None

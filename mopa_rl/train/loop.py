@@ -21,8 +21,10 @@ import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 
+from mopa_rl.checkpoints import RUN_CONFIG, latest_checkpoint
+
 from .builders import make_logger
-from .checkpoint import clean_partial_checkpoints, latest_checkpoint
+from .checkpoint import clean_partial_checkpoints
 from .config import TrainConfig
 from .curves import plot_loss_curve
 from .distributed import DistContext, barrier, init_distributed, mean_over_ranks, shutdown
@@ -211,7 +213,7 @@ def _train(cfg: TrainConfig, ctx: DistContext) -> TrainResult:
         run.load(last)
     meta = run_meta(cfg, ctx)
     if ctx.is_main:
-        (run_dir / "config.json").write_text(json.dumps(meta["config"], indent=1))
+        (run_dir / RUN_CONFIG).write_text(json.dumps(meta["config"], indent=1))
     logger = make_logger(cfg, run_dir, run.logger_state) if ctx.is_main else None
     stats = fit(run, cfg.train.steps, logger, meta)
     final = run.save(meta) or latest_checkpoint(run_dir)

@@ -8,6 +8,7 @@ from typing import Any
 
 import torch
 
+from mopa_rl.checkpoints import WEIGHTS, load_ema_state
 from mopa_rl.data.augment import RandomShift
 
 from .builders import (
@@ -19,7 +20,6 @@ from .builders import (
 )
 from .checkpoint import (
     capture_rng_state,
-    load_ema_state,
     load_trainer_state,
     restore_rng_state,
     save_checkpoint,
@@ -141,7 +141,7 @@ class TrainingRun:
         from safetensors.torch import load_file
 
         state = load_trainer_state(ckpt)
-        weights = load_file(ckpt / "model.safetensors")
+        weights = load_file(ckpt / WEIGHTS)
         if self.fsdp:
             from torch.distributed.checkpoint.state_dict import (
                 StateDictOptions,
@@ -190,7 +190,7 @@ class TrainingRun:
             raise ValueError("start_from is not supported with train.distributed=fsdp")
         from safetensors.torch import load_file
 
-        self.policy.load_state_dict(load_file(ckpt / "model.safetensors"), strict=True)
+        self.policy.load_state_dict(load_file(ckpt / WEIGHTS), strict=True)
         try:
             self.optimizer.load_state_dict(load_trainer_state(ckpt)["optimizer"])
         except (ValueError, KeyError) as err:

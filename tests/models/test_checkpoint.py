@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from mopa_rl.models import MoPAPolicy, make_policy
+from mopa_rl.models import MoPAPolicy, load_policy, make_policy
 from mopa_rl.normalization import NormStats
 
 
@@ -28,7 +28,7 @@ def test_round_trip(tmp_path: Path, config_factory, batch_factory, variant: str)
         "tokenizer/tokenizer.json",
     } <= files
     assert not any(f.endswith((".bin", ".pt", ".pth", ".pkl", ".ckpt")) for f in files)
-    loaded = MoPAPolicy.load(tmp_path)
+    loaded = load_policy(tmp_path, expected=MoPAPolicy)
     assert loaded.cfg == policy.cfg and loaded.embodiment == policy.embodiment
     sd, sd2 = policy.state_dict(), loaded.state_dict()
     assert sd.keys() == sd2.keys() and all(torch.equal(sd[k], sd2[k]) for k in sd)
@@ -42,4 +42,4 @@ def test_round_trip(tmp_path: Path, config_factory, batch_factory, variant: str)
 
 def test_load_rejects_a_non_checkpoint(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="not a policy checkpoint"):
-        MoPAPolicy.load(tmp_path)
+        load_policy(tmp_path)

@@ -109,7 +109,7 @@ def test_round_trip_and_executor(tmp_path: Path, batch_factory) -> None:
     assert torch.equal(a, b)
     assert make_chunk_executor(loaded, 2) is not None
     with pytest.raises(TypeError, match="StateMLPPolicy"):
-        MoPAPolicy.load(tmp_path)  # the MoPA class refuses a baseline checkpoint
+        load_policy(tmp_path, expected=MoPAPolicy)  # a baseline checkpoint is not a MoPA
 
 
 def test_config_checks() -> None:

@@ -3,18 +3,14 @@ and ``OUT/best`` (kept apart from rotating checkpoints, resolved by the scripts)
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from mopa_rl.checkpoints import resolve
 from mopa_rl.online.best import best_index, keep_best, patience_exhausted, prune_kept, score
-from mopa_rl.train.checkpoint import resolve_checkpoint
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _it(mean: float, *returns: float | None) -> dict[str, Any]:
@@ -57,18 +53,7 @@ def _checkpoint(path: Path, step: int) -> Path:
     return path
 
 
-def _evaluate_resolver(monkeypatch: pytest.MonkeyPatch) -> Any:
-    """``scripts/evaluate.py``'s own ``resolve_checkpoint``."""
-    spec = importlib.util.spec_from_file_location("evaluate_script", ROOT / "scripts/evaluate.py")
-    module = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, module)  # its dataclasses look themselves up
-    spec.loader.exec_module(module)
-    return module.resolve_checkpoint
-
-
-def test_best_is_kept_apart_from_rotation_and_resolves_like_last(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_best_is_kept_apart_from_rotation_and_resolves_like_last(tmp_path: Path) -> None:
     out = tmp_path / "dagger"
     out.mkdir()
     step2 = _checkpoint(tmp_path / "train" / "step_2", 2)
@@ -84,8 +69,7 @@ def test_best_is_kept_apart_from_rotation_and_resolves_like_last(
         p.rmdir() if p.is_dir() else p.unlink()
     step2.rmdir()
     assert (out / "best" / "model.safetensors").read_bytes() == b"weights 2"
-    assert resolve_checkpoint(out / "best") == out / "best"
-    assert _evaluate_resolver(monkeypatch)(str(out / "best")) == kept.resolve()
+    assert resolve(out / "best") == resolve(str(out / "best")) == kept.resolve()
     # Idempotent (the source is gone, the kept copy is reused) ...
     assert keep_best(out, 1, step2) == kept
     # ... and a new best replaces the link; the former best's copy stays until pruned (a run

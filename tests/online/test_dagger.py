@@ -15,6 +15,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from mopa_rl.checkpoints import resolve
 from mopa_rl.envs.minihab.demo_generation import DemoJob, generate_demos
 from mopa_rl.keys import ACTION_KEY, STATE_KEY, image_key
 from mopa_rl.online.best import keep_best
@@ -22,7 +23,6 @@ from mopa_rl.online.collection import Trajectory
 from mopa_rl.online.dagger import DaggerConfig, DaggerRun, beta_at, run_dagger
 from mopa_rl.online.mixture import BY_EXPERT_KEY, EXPERT_ACTION_KEY
 from mopa_rl.online.rollouts import load_rollouts, stage_rollouts, to_buffer_episode
-from mopa_rl.train.checkpoint import resolve_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 SKILL = "MiniHAB-PickApple-v0"
@@ -227,13 +227,13 @@ def test_dagger_continues_the_checkpoints_weights_moments_and_learning_rate(
     from safetensors.torch import load_file
 
     from mopa_rl.online.dagger import _train_config
-    from mopa_rl.train.checkpoint import load_trainer_state, resolve_checkpoint
+    from mopa_rl.train.checkpoint import load_trainer_state
     from mopa_rl.train.distributed import init_distributed
     from mopa_rl.train.run import TrainingRun
     from mopa_rl.train.schedule import WarmupCosine
 
     run_dir, _ = imitation_run
-    ckpt, out = resolve_checkpoint(str(run_dir)), tmp_path / "d"
+    ckpt, out = resolve(str(run_dir)), tmp_path / "d"
     cfg = _config(run_dir, out, 2)
     meta = json.loads((ckpt / "meta.json").read_text())
     o, steps = meta["config"]["optim"], meta["config"]["train"]["steps"]
@@ -341,7 +341,7 @@ def test_dagger_keeps_the_best_iteration_stops_early_and_resumes_consistently(
     step2 = Path(state["iterations"][1]["checkpoint"])
     assert step2.name == "step_00000002" and not step2.exists()
     assert json.loads((out / "best" / "meta.json").read_text())["step"] == 2
-    assert resolve_checkpoint(out / "best") == out / "best"
+    assert resolve(out / "best") == (out / "best").resolve()
     assert [p.parent.name for p in out.glob("iter_*/checkpoint")] == ["iter_1"]
 
     # A stray kept copy and link the state does not back (what a run killed between keeping a

@@ -8,10 +8,10 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file
 
+from mopa_rl.checkpoints import latest_checkpoint
 from mopa_rl.models import MLPConfig, PolicyConfig, make_policy
 from mopa_rl.train.checkpoint import (
     clean_partial_checkpoints,
-    latest_checkpoint,
     load_trainer_state,
     save_checkpoint,
 )

@@ -14,7 +14,8 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from mopa_rl.train.checkpoint import latest_checkpoint, load_trainer_state
+from mopa_rl.checkpoints import latest_checkpoint
+from mopa_rl.train.checkpoint import load_trainer_state
 
 from .conftest import run_train, train_cmd
 
