@@ -47,18 +47,11 @@ from mopa_rl.analysis.ablation import (
     run_variant,
 )
 from mopa_rl.analysis.ablation_table import write_ablation_report
+from mopa_rl.models.variants import ablation_configs
 
 SCRIPTS = Path(__file__).resolve().parent
 CONFIGS = SCRIPTS.parent / "configs"
-DEFAULT_VARIANTS = [
-    "mopa",
-    "direct_vlm",
-    "shared_query",
-    "no_joint_attention",
-    "no_corresponding_access",
-    "queries_4",
-    "queries_16",
-]
+DEFAULT_VARIANTS = list(ablation_configs())  # registered variants, then the bank-size sweep
 
 
 @dataclass

@@ -34,7 +34,6 @@ from mopa_rl.checkpoints import RUN_CONFIG, checkpoint_meta, latest_checkpoint
 from .io import write_json, write_text
 
 __all__ = [
-    "VARIANT_LABELS",
     "AblationSettings",
     "VariantOutcome",
     "available_variants",
@@ -45,17 +44,6 @@ __all__ = [
     "train_command",
     "variant_metrics",
 ]
-
-#: The paper's row names (Table "Component ablations").
-VARIANT_LABELS = {
-    "direct_vlm": "Direct VLM Conditioning",
-    "shared_query": "Shared Query",
-    "no_joint_attention": "w/o Joint Attention",
-    "no_corresponding_access": "w/o Corresponding Query Access",
-    "queries_4": "MoPA w/ Queries per bank = 4",
-    "queries_16": "MoPA w/ Queries per bank = 16",
-    "mopa": "MoPA w/ Queries per bank = 8",
-}
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .ablation import VARIANT_LABELS, VariantOutcome, variant_metrics
+from mopa_rl.models.variants import ablation_label
+
+from .ablation import VariantOutcome, variant_metrics
 from .io import write_json, write_text
 
 __all__ = ["ablation_rows", "markdown_table", "write_ablation_report"]
@@ -42,7 +44,7 @@ def ablation_rows(
     for o in outcomes:
         row: dict[str, Any] = {
             "variant": o.variant,
-            "label": VARIANT_LABELS.get(o.variant, o.variant),
+            "label": ablation_label(o.variant),
             "status": "done" if o.status in ("done", "skipped") else o.status,
             "success": None,
             "mean_return": None,
@@ -125,7 +127,7 @@ def write_ablation_report(
     table = markdown_table(rows, reference)
     note = (
         f"Average success rate (%) and mean episode return, macro-averaged over the skills of "
-        f"{settings['suite']}; deltas are each variant minus {VARIANT_LABELS.get(reference, reference)}."
+        f"{settings['suite']}; deltas are each variant minus {ablation_label(reference)}."
     )
     paths = {
         "md": write_text(out / "results.md", table + "\n\n" + note + "\n"),

@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from tensordict import TensorDictBase
 
 from mopa_rl.models import MoPAPolicy
+from mopa_rl.models.variants import get_variant
 
 __all__ = [
     "QueryStates",
@@ -54,9 +55,10 @@ class QueryStates:
 def collect_query_states(policy: MoPAPolicy, batches: Iterable[TensorDictBase]) -> QueryStates:
     """``policy.encode`` on every batch (no gradients); ``direct_vlm`` has no query bank."""
     variant = policy.cfg.variant
-    if variant == "direct_vlm":
+    banks = get_variant(variant).banks
+    if banks == "none":
         raise ValueError(
-            "variant 'direct_vlm' has no query banks (both branches read the VLM's prefix states): "
+            f"variant {variant!r} has no query banks (both branches read the VLM's prefix states): "
             "there are no Manip/Mobile query states to compare"
         )
     manip, mobile = [], []
@@ -68,8 +70,8 @@ def collect_query_states(policy: MoPAPolicy, batches: Iterable[TensorDictBase]) 
     if not manip:
         raise ValueError("no frames to encode")
     note = None
-    if variant == "shared_query":
-        note = "shared_query: both branches read one bank of 2q tokens, so 'manip' and 'mobile' are the same states"
+    if banks == "shared":
+        note = f"{variant}: both branches read one bank of 2q tokens, so 'manip' and 'mobile' are the same states"
     return QueryStates(torch.cat(manip), torch.cat(mobile), variant, note)
 
 

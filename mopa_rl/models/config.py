@@ -11,10 +11,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from mopa_rl.models.variants import get_variant
+
 __all__ = [
     "ARCHITECTURES",
     "BACKBONE_PRESETS",
-    "VARIANTS",
     "BackboneConfig",
     "DecoderConfig",
     "MLPConfig",
@@ -28,15 +29,6 @@ __all__ = [
 #: benchmarks without weights).
 BACKBONE_PRESETS = ("tiny", "qwen3vl-2b", "qwen3vl-2b-random")
 
-#: The full model and the paper's ablations (Table "Component ablations"); queries_per_bank is a
-#: separate field.
-VARIANTS = (
-    "mopa",
-    "direct_vlm",
-    "shared_query",
-    "no_joint_attention",
-    "no_corresponding_access",
-)
 #: ``mopa``: the paper's model. ``state_mlp``: a baseline that reads the proprioceptive state only
 #: (no images, no language) through an MLP vector field, trained and sampled the same way; it
 #: bounds what the state alone gives.
@@ -172,6 +164,7 @@ class PolicyConfig:
     n_exec: int = 2
     num_inference_steps: int = 4
     queries_per_bank: int = 8
+    #: a registered :class:`~mopa_rl.models.variants.Variant` name (the paper's ablations).
     variant: str = "mopa"
     state_norm: str = "meanstd"
     action_norm: str = "meanstd"
@@ -187,8 +180,7 @@ class PolicyConfig:
             raise ValueError(
                 f"architecture must be one of {ARCHITECTURES}, got {self.architecture!r}"
             )
-        if self.variant not in VARIANTS:
-            raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
+        get_variant(self.variant)  # raises naming the registered variants
         for name in ("state_norm", "action_norm"):
             if getattr(self, name) not in _NORM_MODES:
                 raise ValueError(

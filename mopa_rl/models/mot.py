@@ -29,6 +29,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mopa_rl.models.variants import get_variant
+
 __all__ = [
     "STREAMS",
     "MoTBlock",
@@ -41,24 +43,11 @@ __all__ = [
 
 STREAMS = ("q_manip", "q_mob", "x_man", "x_mob")
 
-_MOPA_VISIBILITY = (
-    (1, 0, 1, 0),
-    (0, 1, 0, 1),
-    (1, 0, 1, 1),
-    (0, 1, 1, 1),
-)
-_ALL_BANKS_VISIBILITY = (
-    (1, 0, 1, 0),
-    (0, 1, 0, 1),
-    (1, 1, 1, 1),
-    (1, 1, 1, 1),
-)
-
 
 def stream_visibility(variant: str = "mopa") -> torch.Tensor:
-    """``(4, 4)`` bool: may stream ``row`` attend to stream ``col`` (order :data:`STREAMS`)."""
-    table = _ALL_BANKS_VISIBILITY if variant == "no_corresponding_access" else _MOPA_VISIBILITY
-    return torch.tensor(table, dtype=torch.bool)
+    """``(4, 4)`` bool: may stream ``row`` attend to stream ``col`` (order :data:`STREAMS`), the
+    registered variant's pattern (:meth:`mopa_rl.models.variants.Variant.visibility`)."""
+    return get_variant(variant).visibility()
 
 
 def sinusoidal_embedding(tau: torch.Tensor, dim: int) -> torch.Tensor:
@@ -188,8 +177,9 @@ class MoTDecoder(nn.Module):
 
     Args:
         width, depth, num_heads, mlp_ratio: sizes.
-        variant: a :data:`~mopa_rl.models.config.VARIANTS` name; selects the visibility table
-            and, for ``no_joint_attention``, keeps the query streams fixed in every block.
+        variant: a registered :class:`~mopa_rl.models.variants.Variant` name: its visibility
+            table, and whether the query streams are updated (``no_joint_attention``: fixed in
+            every block).
         skip_final_query_update: the last block updates only the action streams.
     """
 
@@ -204,7 +194,7 @@ class MoTDecoder(nn.Module):
     ) -> None:
         super().__init__()
         self.time_embed = TimestepEmbedding(width)
-        joint = variant != "no_joint_attention"
+        joint = get_variant(variant).query_updates
         last = depth - 1
         self.blocks = nn.ModuleList(
             MoTBlock(

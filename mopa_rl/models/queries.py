@@ -28,6 +28,7 @@ from mopa_rl.models.backbone import LinearPatchEmbed
 from mopa_rl.models.config import BackboneConfig
 from mopa_rl.models.preprocessing import ImagePreprocessor
 from mopa_rl.models.tokenizer import PromptTokenizer
+from mopa_rl.models.variants import get_variant
 
 __all__ = [
     "DualPerceptualStreams",
@@ -117,8 +118,9 @@ class DualPerceptualStreams(nn.Module):
         backbone: a ``Qwen3VLModel`` (used as is).
         tokenizer: its tokenizer (Qwen3-VL special tokens required).
         cfg: the backbone config (image normalization / resize).
-        variant: ``mopa``-like variants use two banks of ``queries_per_bank``; ``shared_query``
-            one bank of ``2 * queries_per_bank``; ``direct_vlm`` no bank (P's states are output).
+        variant: a registered variant name; its ``banks`` field decides the banks: ``dual``, a
+            Manip and a Mobile bank of ``queries_per_bank``; ``shared``, one bank of
+            ``2 * queries_per_bank``; ``none``, no bank (P's states are output).
         queries_per_bank: ``q``.
     """
 
@@ -147,8 +149,7 @@ class DualPerceptualStreams(nn.Module):
         # Same scale as the token embeddings, so queries enter the LLM like ordinary tokens.
         emb = backbone.get_input_embeddings().weight
         std = 0.02 if emb.is_meta else float(emb.detach().float().std())
-        sizes = {"shared_query": (2 * queries_per_bank,), "direct_vlm": ()}
-        self.bank_sizes: tuple[int, ...] = sizes.get(variant, (queries_per_bank, queries_per_bank))
+        self.bank_sizes: tuple[int, ...] = get_variant(variant).bank_sizes(queries_per_bank)
         names = {2: ("manip_queries", "mobile_queries"), 1: ("shared_queries",), 0: ()}
         self.bank_names = names[len(self.bank_sizes)]
         for name, n in zip(self.bank_names, self.bank_sizes, strict=True):
@@ -240,7 +241,7 @@ class DualPerceptualStreams(nn.Module):
     def _split(self, hidden: torch.Tensor, valid: torch.Tensor) -> PerceptionOutput:
         t_p = valid.shape[1]
         prefix = hidden[:, :t_p]
-        if not self.bank_sizes:  # direct_vlm: both branches read P itself
+        if not self.bank_sizes:  # banks "none" (direct_vlm): both branches read P itself
             return PerceptionOutput(prefix, prefix, ~valid, prefix, valid)
         banks = hidden[:, t_p:].split(list(self.bank_sizes), dim=1)
         manip, mobile = (banks[0], banks[0]) if len(banks) == 1 else banks
