@@ -29,9 +29,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import torch.nn.functional as F
+from torchrl.envs import InitTracker, TransformedEnv
+from torchrl.envs.utils import step_mdp
 
 from mopa_rl import keys
 from mopa_rl.checkpoints import load_trained_policy
+from mopa_rl.media import save_video, side_by_side
+from mopa_rl.models import make_chunk_executor
 
 from .breakdown import CheckTracker
 from .report import EpisodeResult
@@ -84,13 +89,11 @@ def _actor_for(
 ) -> tuple[Callable[[Any], Any], Callable[[int], None]]:
     """(act(td) -> td with "action", start_episode(seed)) for the policy or the env's expert
     (or, with ``assist``, the policy/expert hybrid it describes)."""
-    from mopa_rl.envs import make_expert
+    from mopa_rl.envs import make_expert  # the simulator: imported only where envs are built
 
     if policy is None:
         expert = make_expert(env)
         return expert, lambda seed: None
-    from mopa_rl.models import make_chunk_executor
-
     executor = make_chunk_executor(policy, n_exec)
     if assist is not None and assist.assisted:
         return _assisted(executor, make_expert(env), policy, assist)
@@ -143,10 +146,7 @@ def run_episodes(
     ``obs_mode`` None: ``"rgb"`` when the policy reads cameras or the episode is filmed, else
     ``"state"`` (no rendering; the simulation, and so the outcome, is the same).
     ``render_on_demand``: render only the observations the executor reads (identical outcomes)."""
-    from torchrl.envs import InitTracker, TransformedEnv
-    from torchrl.envs.utils import step_mdp
-
-    from mopa_rl.envs import make_env
+    from mopa_rl.envs import make_env  # the simulator: imported only where envs are built
 
     results: list[EpisodeResult] = []
     envs: dict[str, Any] = {}
@@ -220,10 +220,6 @@ def _grab_frames(tenv: Any, nxt: Any, frames: dict[str, list[torch.Tensor]]) -> 
 
 
 def _save_video(frames: dict[str, list[torch.Tensor]], video_dir: Any, spec: EpisodeSpec) -> str:
-    import torch.nn.functional as F
-
-    from mopa_rl.media import save_video, side_by_side
-
     out = Path(video_dir or ".")
     out.mkdir(parents=True, exist_ok=True)
     h = frames[next(iter(frames))][0].shape[-2]

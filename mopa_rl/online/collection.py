@@ -24,7 +24,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
+import torch.multiprocessing as mp
 from tensordict import TensorDictBase
+from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
+from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from mopa_rl.splits import ONLINE_SEEDS
 
@@ -142,10 +145,6 @@ def make_collector(
             (one per usable core, at most one per slot); with ``kind="ray"`` one per slot (the
             cluster's cores are not this machine's).
     """
-    import torch.multiprocessing as mp
-    from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
-    from torchrl.weight_update import SharedMemWeightSyncScheme
-
     if kind in ("sync", "async"):
         # Spawned workers receive the policy's storages; the default file-descriptor strategy
         # fails on machines whose fd passing is restricted ("unable to resize file ... (22)").

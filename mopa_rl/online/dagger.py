@@ -36,8 +36,20 @@ from omegaconf import MISSING, OmegaConf
 from tensordict import TensorDict
 
 from mopa_rl.checkpoints import CHECKPOINTS, checkpoint_meta, latest_checkpoint, resolve, run_config
+from mopa_rl.eval.protocol import evaluate_suite, suite_skills
+from mopa_rl.eval.runner import PolicySpec
+from mopa_rl.models import make_chunk_executor
+from mopa_rl.train.builders import make_logger
+from mopa_rl.train.config import TrainConfig
+from mopa_rl.train.distributed import init_distributed, shutdown
+from mopa_rl.train.loop import fit, run_meta
+from mopa_rl.train.run import TrainingRun
+from mopa_rl.train.schedule import WarmupCosine
 
 from .best import BEST_LINK, best_index, keep_best, patience_exhausted, prune_kept, score
+from .collection import make_collector, split_trajectories
+from .mixture import MixturePolicy
+from .rollouts import load_rollouts, skill_of, stage_rollouts
 
 __all__ = ["DaggerConfig", "beta_at", "run_dagger"]
 
@@ -115,16 +127,12 @@ def _write_json(path: Path, data: Any) -> None:
 def _lr_scale_at(tc: Any, step: int) -> float:
     """The imitation schedule's multiplier at ``step`` (``tc`` still holds the imitation run's
     warmup, length and floor)."""
-    from mopa_rl.train.schedule import WarmupCosine
-
     o = tc.optim
     return WarmupCosine(o.warmup_steps, tc.train.steps, o.min_lr_ratio)(step)
 
 
 def _train_config(cfg: DaggerConfig, ckpt: Path, out: Path) -> Any:
     """The imitation run's config, retargeted at the DAgger run (append folder, step budget)."""
-    from mopa_rl.train.config import TrainConfig
-
     meta = checkpoint_meta(ckpt)
     base = OmegaConf.merge(OmegaConf.structured(TrainConfig), run_config(ckpt))
     tc: TrainConfig = OmegaConf.to_object(base)
@@ -153,8 +161,6 @@ class DaggerRun:
     """Holds the training run, the collector and the bookkeeping of one DAgger run."""
 
     def __init__(self, cfg: DaggerConfig) -> None:
-        from mopa_rl.eval.protocol import suite_skills  # a suite or one env id
-
         if cfg.labels not in ("expert", "self"):
             raise ValueError(f"labels must be 'expert' or 'self', got {cfg.labels!r}")
         if cfg.iterations < 1 or cfg.episodes_per_skill < 1 or cfg.train_steps < 1:
@@ -247,11 +253,6 @@ class DaggerRun:
 
     # -- the loop ---------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
-        from mopa_rl.train.builders import make_logger
-        from mopa_rl.train.distributed import init_distributed, shutdown
-        from mopa_rl.train.loop import fit, run_meta
-        from mopa_rl.train.run import TrainingRun
-
         cfg = self.cfg
         ckpt = Path(self.state["checkpoint"])
         tc = _train_config(cfg, ckpt, self.out)
@@ -309,10 +310,6 @@ class DaggerRun:
         self._save_state()
 
     def _acting(self, run: Any) -> Any:
-        from mopa_rl.models import make_chunk_executor
-
-        from .mixture import MixturePolicy
-
         # The workers act with a copy: training keeps changing the learner's own weights.
         self._acting_policy = copy.deepcopy(
             run.ema.module if run.ema is not None else run.policy
@@ -320,8 +317,6 @@ class DaggerRun:
         return MixturePolicy(make_chunk_executor(self._acting_policy), beta=1.0, seed=self.cfg.seed)
 
     def _make_collector(self, run: Any) -> Any:
-        from .collection import make_collector
-
         self._actor = self._acting(run)
         # A policy that reads no camera (the state-only baseline) collects in state mode: its
         # buffer stores no images, so rendering them would only cost time.
@@ -351,9 +346,6 @@ class DaggerRun:
     def _iteration(
         self, k: int, run: Any, collector: Any, fit: Any, logger: Any, meta: dict[str, Any]
     ) -> dict[str, Any]:
-        from .collection import split_trajectories
-        from .rollouts import skill_of, stage_rollouts
-
         cfg = self.cfg
         beta = beta_at(cfg, k)
         self._push_weights(run, collector, beta)
@@ -415,8 +407,6 @@ class DaggerRun:
         }
 
     def _append(self, run: Any, staged: Path) -> None:
-        from .rollouts import load_rollouts
-
         data, episodes = load_rollouts(staged)
         marker = self.out / "appended.json"
         _write_json(marker, {"episodes": self.state["appended_episodes"], "dirty": True})
@@ -439,9 +429,6 @@ class DaggerRun:
 
     def _evaluate(self, ckpt: Path, k: int) -> dict:
         """The paper's protocol on ``ckpt``, the same held-out seeds every iteration."""
-        from mopa_rl.eval.protocol import evaluate_suite
-        from mopa_rl.eval.runner import PolicySpec
-
         cfg = self.cfg
         report, _ = evaluate_suite(
             PolicySpec("checkpoint", str(ckpt)),

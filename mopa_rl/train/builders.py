@@ -11,6 +11,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+from torchrl.record.loggers import get_logger
 
 from mopa_rl.data import DemoReplayBuffer, make_demo_buffer
 from mopa_rl.models import FlowPolicy, make_policy
@@ -139,8 +140,6 @@ def make_ema(policy: nn.Module, decay: float | None, warmup: bool = True) -> Ave
 
 def make_logger(cfg: TrainConfig, run_dir: Path, state: dict[str, Any] | None) -> Any:
     """A TorchRL logger in ``<run>/logs`` (resumed from ``state`` when continuing a run)."""
-    from torchrl.record.loggers import get_logger
-
     backend = cfg.logger.backend
     if backend not in ("csv", "tensorboard", "wandb"):
         raise ValueError(f"logger.backend must be csv|tensorboard|wandb, got {backend!r}")

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from mopa_rl.data.config import DemoBufferConfig
 from mopa_rl.models.config import PolicyConfig
+from mopa_rl.models.config import register_configs as register_model
 
 __all__ = [
     "EvalDuringTrainingConfig",
@@ -120,10 +122,6 @@ class TrainConfig:
 
 def register_train_configs() -> None:
     """Register every schema the training config composes (idempotent)."""
-    from hydra.core.config_store import ConfigStore
-
-    from mopa_rl.models.config import register_configs as register_model
-
     register_model()
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)

@@ -20,8 +20,10 @@ from typing import Any
 import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDictBase
+from tqdm.auto import tqdm
 
 from mopa_rl.checkpoints import RUN_CONFIG, latest_checkpoint
+from mopa_rl.eval.protocol import evaluate_module
 
 from .builders import make_logger
 from .checkpoint import clean_partial_checkpoints
@@ -59,8 +61,6 @@ def _autocast(
 
 
 def _progress(cfg: TrainConfig, ctx: DistContext, start: int, until: int) -> Any:
-    from tqdm.auto import tqdm
-
     return tqdm(
         total=until,
         initial=start,
@@ -226,8 +226,6 @@ def _train(cfg: TrainConfig, ctx: DistContext) -> TrainResult:
 
 def _evaluate_during_training(cfg: TrainConfig, run: TrainingRun, logger: Any) -> None:
     """A short evaluation in the simulator (one run of ``eval.episodes`` per skill)."""
-    from mopa_rl.eval.protocol import evaluate_module
-
     policy = run.ema.module if run.ema is not None else run.policy
     was_training = policy.training
     policy.eval()
