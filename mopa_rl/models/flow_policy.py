@@ -23,7 +23,7 @@ from mopa_rl.embodiment import Embodiment
 from mopa_rl.keys import ACTION_CHUNK_KEY, ACTION_KEY, STATE_KEY
 from mopa_rl.models.checkpoint import save_policy
 from mopa_rl.models.config import PolicyConfig
-from mopa_rl.models.sampler import euler_sample
+from mopa_rl.models.euler import euler_sample
 from mopa_rl.normalization import Normalizer, NormStats
 
 __all__ = ["NORM_STATE_KEY", "FlowPolicy"]

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from mopa_rl.models import make_policy
-from mopa_rl.models.sampler import euler_sample
+from mopa_rl.models.euler import euler_sample
 from mopa_rl.normalization import NormStats
 
 
