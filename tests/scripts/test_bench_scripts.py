@@ -1,0 +1,84 @@
+"""Smoke runs of the benchmark and demo scripts that had none, through their entry points with
+tiny settings (a subprocess each, as users run them): they finish and write what they promise."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _run(script: str, *overrides: str, timeout: int = 600) -> str:
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / script), *overrides],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    return proc.stdout
+
+
+@pytest.mark.slow
+def test_bench_train_smoke(tmp_path: Path) -> None:
+    out = tmp_path / "train"
+    stdout = _run(
+        "bench_train.py", "steps=3", "batch_size=4", "prefetch=[0]", "threads=1", f"out={out}"
+    )
+    rows = json.loads((out / "bench_train.json").read_text())
+    assert [r["prefetch"] for r in rows] == [0] and rows[0]["samples_per_s"] > 0
+    assert 0.0 <= rows[0]["data_wait_share"] <= 1.0
+    assert (out / "bench_train.md").read_text().strip() in stdout  # the printed table
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_bench_env_smoke(tmp_path: Path) -> None:
+    out = tmp_path / "env"
+    _run(
+        "bench_env.py",
+        "env=pick_cube_fetch_state",
+        "steps=20",
+        "repeats=1",
+        "collector_frames=20",
+        "workers=[1]",
+        "modes=[state]",
+        f"out={out}",
+    )
+    (row,) = json.loads((out / "bench_env.json").read_text())
+    assert row["mode"] == "state" and row["raw_gym_steps_per_s"] > 0
+    assert row["rollout_steps_per_s"] > 0 and row["collector_1w_fps"] > 0
+    assert (out / "bench_env.md").is_file()
+
+
+@pytest.mark.sim
+@pytest.mark.render
+@pytest.mark.slow
+def test_bench_online_evaluation_loop_smoke(tmp_path: Path) -> None:
+    out = tmp_path / "online"
+    _run(
+        "bench_online.py",
+        "workers=[]",
+        "eval_episodes=1",
+        "max_steps=4",
+        "n_exec=[2]",
+        f"out={out}",
+    )
+    (row,) = json.loads((out / "bench_eval.json").read_text())
+    assert row["n_exec"] == 2 and row["every_step"] > 0 and row["on_demand"] > 0
+    assert (out / "bench_eval.md").is_file()
+
+
+@pytest.mark.sim
+@pytest.mark.render
+def test_show_env_writes_the_camera_strip_and_video(tmp_path: Path) -> None:
+    out = tmp_path / "show"
+    stdout = _run("show_env.py", "env=minihab_pick_apple", "steps=3", f"out={out}")
+    assert (out / "cameras.png").stat().st_size > 0 and (out / "cameras.mp4").stat().st_size > 0
+    assert "3 steps at" in stdout
