@@ -25,8 +25,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from .experts_arm import ARM_REST, GRIPPER_CLOSE, TORSO_REST, ArmTargets, Frame
+from .experts_core import (
+    EMPTY,
+    PRESHAPE_HEADING,
+    ZONE,
+    Decision,
+    base_offset,
+    lead_target,
+    search_radius,
+    standing,
+)
 from .experts_nav import NavConfig, drive_to, track_pose
-from .experts_skills import Decision
 from .experts_state import Snapshot
 from .furniture import CLOSE_FRAC, DoorSpec, DrawerSpec, furniture
 from .grasps import gripper_action
@@ -34,10 +43,6 @@ from .layout import wrap_angle
 
 __all__ = ["FurniturePolicy", "Plan", "plan_for"]
 
-_PRESHAPE_HEADING = 0.4  # the arm pre-shapes once the base heads this straight along its route
-_NEAR = (0.05, 0.07, 0.07)  # along (m), lateral (m), yaw (rad): the base counts as standing
-_ZONE = 0.12  # an engaged gripper keeps the base still this close (m, rad) to the stand pose
-_EMPTY = 0.0025  # fingers below this closed on nothing
 _TIPS = 0.05  # the fingertips reach the bar when less than this is left to go along the approach
 _LINED_UP = 0.015  # sideways error (m) with which the fingers pass the bar (2.4 cm clearance)
 _AHEAD = 0.08  # m: a base this far ahead of its stand pose keeps the arm at rest
@@ -49,7 +54,6 @@ _SEARCH = [0.0, *(d for k in range(1, 12) for d in (-0.02 * k, 0.02 * k))]
 _BACK_OFF = 0.15  # normalized base speed backing up while the fingers leave the bar
 _MAX_LAG = 0.12  # the arm stops leading the joint once the base lags this far (m, see _move)
 _LEAD = 0.07  # s: the arm's target leads the joint by its rate times this (see _move)
-_CARTESIAN_GAIN = 0.6  # joint feedback settles short of the IK target under gravity: lead it
 
 
 @dataclass(frozen=True)
@@ -213,28 +217,22 @@ class FurniturePolicy:
         """Joints putting the gripper origin at ``point`` (world) along the grip's approach; out
         of reach, the nearest reachable point on the same radius from the shoulder."""
         local = frame.to_local(np.asarray(point, dtype=np.float64))
-        pan = np.array([self.arm.ik.geo.pan_x, 0.0])
-        radial = local[:2] - pan
-        r = float(np.linalg.norm(radial))
         g = spec.grip
-        for change in _SEARCH:
-            xy = pan + radial * max(r + change, 0.05) / max(r, 1e-9)
+
+        def solve(xy: np.ndarray) -> np.ndarray | None:
             sol = self.arm.ik.solve(np.array([*xy, local[2]]), _torso(spec), g.roll, g.pitch)
-            if sol is not None:
-                return sol.q
-        return ARM_REST
+            return None if sol is None else sol.q
+
+        return search_radius(np.array([self.arm.ik.geo.pan_x, 0.0]), local[:2], _SEARCH, solve)
 
     def _hold(self, frame: Frame, point: np.ndarray, s: Snapshot, spec) -> np.ndarray:
         """As :meth:`_ik`, with the target led by the remaining Cartesian error (arm sag)."""
-        err = np.asarray(point) - s.tcp
-        if np.linalg.norm(err) < 0.06:
-            point = np.asarray(point) + np.clip(_CARTESIAN_GAIN * err, -0.03, 0.03)
-        return self._ik(frame, point, spec)
+        return self._ik(frame, lead_target(point, s.tcp), spec)
 
     @staticmethod
     def _holding(s: Snapshot, spec: DrawerSpec | DoorSpec, h: _Handle) -> bool:
         """Fingers closed on the bar (or the env's contact test says so)."""
-        closed = _EMPTY < s.finger < spec.handle.radius + 0.006
+        closed = EMPTY < s.finger < spec.handle.radius + 0.006
         on_bar = abs(h.across) < 0.03 and abs(h.depth) < 0.035
         return bool(s.held or (closed and on_bar and abs(h.along) < spec.handle.half_length))
 
@@ -245,7 +243,7 @@ class FurniturePolicy:
         pre = h.point - spec.grip.pre * h.a
         if not self._in_zone(s, stand, h):
             nav = drive_to(s.base, stand, _NAV)
-            turning = abs(nav.heading_error) > _PRESHAPE_HEADING and nav.distance > 0.6
+            turning = abs(nav.heading_error) > PRESHAPE_HEADING and nav.distance > 0.6
             # Nearer the fixture than the stand pose (backing out), an arm pre-shaped in the
             # standing frame would reach past the handle, into the door or the counter.
             ahead = float((s.base[:2] - stand[:2]) @ [math.cos(stand[2]), math.sin(stand[2])])
@@ -259,14 +257,11 @@ class FurniturePolicy:
     @staticmethod
     def _in_zone(s: Snapshot, stand: np.ndarray, h: _Handle) -> bool:
         """Base at the stand pose, or close to it with the gripper already near the bar."""
-        heading = np.array([math.cos(stand[2]), math.sin(stand[2])])
-        rel = s.base[:2] - stand[:2]
-        along, lateral = float(rel @ heading), float(rel @ [-heading[1], heading[0]])
-        yaw = abs(float(wrap_angle(s.base[2] - stand[2])))
-        if abs(along) < _NEAR[0] and abs(lateral) < _NEAR[1] and yaw < _NEAR[2]:
+        along, lateral, yaw, rel = base_offset(s, stand)
+        if standing(along, lateral, yaw):
             return True
         engaged = np.linalg.norm(h.e) < 0.15
-        return bool(np.linalg.norm(rel) < _ZONE and yaw < _ZONE and engaged)
+        return bool(np.linalg.norm(rel) < ZONE and yaw < ZONE and engaged)
 
     def _grasp(
         self, s: Snapshot, spec: DrawerSpec | DoorSpec, h: _Handle, pre: np.ndarray, open_: float
@@ -278,7 +273,7 @@ class FurniturePolicy:
         """
         frame = s.frame
         if s.finger < spec.grip.opening - 0.01:  # closing, or closed on nothing
-            if s.finger > _EMPTY and abs(h.across) < 0.025 and abs(h.depth) < 0.025:
+            if s.finger > EMPTY and abs(h.across) < 0.025 and abs(h.depth) < 0.025:
                 return _fine("close", self._hold(frame, h.point, s, spec), GRIPPER_CLOSE, spec)
             return _fine(
                 "reopen", self._hold(frame, self._clear(s, spec, h, pre), s, spec), open_, spec

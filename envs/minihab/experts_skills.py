@@ -12,19 +12,22 @@ Once the base stands, targets are taken in the current base frame and the base h
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from .experts_arm import (
-    ARM_REST,
-    GRIPPER_CLOSE,
-    GRIPPER_OPEN,
-    TORSO_REST,
-    ArmTargets,
-    Frame,
-    joint_action,
+from .experts_arm import ARM_REST, GRIPPER_CLOSE, GRIPPER_OPEN, ArmTargets, Frame
+from .experts_core import (
+    CARTESIAN_GAIN,
+    EMPTY,
+    NEAR,
+    PRESHAPE_HEADING,
+    ZONE,
+    Decision,
+    base_offset,
+    lead_target,
+    search_radius,
+    standing,
 )
+from .experts_furniture import FurniturePolicy
 from .experts_nav import NavConfig, drive_to
 from .experts_state import Snapshot
 from .grasps import (
@@ -35,41 +38,17 @@ from .grasps import (
     held_finger_opening,
     release_opening,
 )
-from .layout import TABLE, fixture_under, nearest_access, stand_pose, wrap_angle
+from .layout import TABLE, fixture_under, nearest_access, stand_pose
 
-__all__ = ["Decision", "SkillPolicy"]
+__all__ = ["SkillPolicy"]
 
 PRE = 0.10  # pre-grasp / pre-place height above the grasp point (m)
 DROP = 0.012  # Place releases the object this high above its goal (m)
 LIFT = 0.12  # after a grasp, the gripper rises to this height above the support before resting
 _OPEN = 0.045  # fingers above this are "open"
-_EMPTY = 0.0025  # fingers below this closed on nothing
-_PRESHAPE_HEADING = 0.4  # the arm pre-shapes once the base heads this straight along its route
-_ZONE = 0.12  # an engaged arm keeps the base still within this distance (m, rad) of the stand pose
 _RADIAL_SEARCH = [0.0, *(d for k in range(1, 16) for d in (-0.02 * k, 0.02 * k))]
 _UP = np.array([0.0, 0.0, 1.0])
-_CARTESIAN_GAIN = 0.6  # joint-space tracking bends straight-line moves; lead the target back
-_NEAR = (0.05, 0.07, 0.07)  # along (m), lateral (m), yaw (rad): the base counts as standing
 _COACH_LATERAL = 0.12  # coach: the base counts as standing this far (m) to the side of its pose
-
-
-@dataclass(frozen=True)
-class Decision:
-    """One step's choice: a phase name (for logs and tests), arm joint targets ``(7,)``, the
-    gripper target (+1 open, -1 squeeze), the base command ``(forward, yaw)``, whether the arm
-    joints move in step (:func:`~.experts_arm.joint_action`) and the torso height target."""
-
-    phase: str
-    arm: np.ndarray
-    gripper: float
-    base: tuple[float, float] = (0.0, 0.0)
-    coordinated: bool = False
-    torso: float = TORSO_REST
-
-    def action(self, s: Snapshot) -> np.ndarray:
-        """The 11-D action ``[arm 7, gripper, torso, base forward, base yaw]`` in [-1, 1]."""
-        arm, torso = joint_action(s.qpos, self.arm, self.torso, coordinated=self.coordinated)
-        return np.array([*arm, self.gripper, torso, *self.base], dtype=np.float32)
 
 
 class SkillPolicy:
@@ -89,14 +68,12 @@ class SkillPolicy:
     """
 
     def __init__(self, arm: ArmTargets | None = None, coach: bool = False) -> None:
-        from .experts_furniture import FurniturePolicy  # it builds on Decision, defined here
-
         self.arm = arm or ArmTargets()
         self.coach = coach
         # The coach differs only in how far to the side the base may stand: in the navigation's
         # arrival test and in the "base counts as standing" zone.
-        lateral = _COACH_LATERAL if coach else _NEAR[1]
-        self.near = (_NEAR[0], lateral, _NEAR[2])
+        lateral = _COACH_LATERAL if coach else NEAR[1]
+        self.near = (NEAR[0], lateral, NEAR[2])
         self.nav = NavConfig(arrive_lateral=lateral) if coach else NavConfig()
         self.furniture = FurniturePolicy(self.arm)
 
@@ -122,7 +99,7 @@ class SkillPolicy:
         The env's contact test (30 degrees, 0.5 N) flickers while a grasped bowl swings; opening
         the hand on such a flicker would drop it.
         """
-        if not _EMPTY < s.finger < held_finger_opening(s.obj, s.objects) + 0.004:
+        if not EMPTY < s.finger < held_finger_opening(s.obj, s.objects) + 0.004:
             return False  # not yet closed on it: lifting now would pull it out of a loose grip
         local = s.tcp_in_object()
         if s.obj == "apple":
@@ -137,14 +114,12 @@ class SkillPolicy:
         the scene)."""
         point = np.asarray(point, dtype=np.float64)
         pan = frame.to_world(np.array([*self.arm.pan_axis, 0.0]))[:2]
-        radial = point[:2] - pan
-        r = float(np.linalg.norm(radial))
-        for change in _RADIAL_SEARCH:  # too close (elbow limit) or too far: slide along the radius
-            scaled = pan + radial * max(r + change, 0.05) / max(r, 1e-9)
-            q = self.arm.top_down(frame, np.array([*scaled, point[2]]))
-            if q is not None:
-                return q
-        return ARM_REST
+        return search_radius(
+            pan,
+            point[:2],
+            _RADIAL_SEARCH,
+            lambda xy: self.arm.top_down(frame, np.array([*xy, point[2]])),
+        )
 
     def _grasp_point(
         self, s: Snapshot, frame: Frame, origin: np.ndarray | None = None
@@ -163,11 +138,7 @@ class SkillPolicy:
         Joint feedback settles a centimetre or two off the IK target under gravity; near the
         target, the target is led by the remaining Cartesian error (bounded) to cancel it.
         """
-        point = np.asarray(point, dtype=np.float64)
-        err = point - s.tcp
-        if np.linalg.norm(err) < 0.06:
-            point = point + np.clip(_CARTESIAN_GAIN * err, -0.03, 0.03)
-        return self._ik(frame, point)
+        return self._ik(frame, lead_target(point, s.tcp))
 
     @staticmethod
     def _stand_frame(stand: np.ndarray, s: Snapshot) -> Frame:
@@ -177,14 +148,10 @@ class SkillPolicy:
         """Base at the stand pose (looser than the navigation's own arrival test, so coasting a
         centimetre past it does not restart the drive), or close to it with the gripper already
         down at ``point``: then the base must not move; the arm works in the current frame."""
-        heading = np.array([np.cos(stand[2]), np.sin(stand[2])])
-        rel = s.base[:2] - stand[:2]
-        along, lateral = float(rel @ heading), float(rel @ [-heading[1], heading[0]])
-        yaw = abs(float(wrap_angle(s.base[2] - stand[2])))
-        near = self.near
-        if abs(along) < near[0] and abs(lateral) < near[1] and yaw < near[2]:
+        along, lateral, yaw, rel = base_offset(s, stand)
+        if standing(along, lateral, yaw, self.near):
             return True
-        close = np.linalg.norm(rel) < _ZONE and yaw < _ZONE
+        close = np.linalg.norm(rel) < ZONE and yaw < ZONE
         engaged = np.linalg.norm(s.tcp[:2] - point[:2]) < 0.1 and s.tcp[2] < point[2] + 1.2 * PRE
         return bool(close and engaged)
 
@@ -193,7 +160,7 @@ class SkillPolicy:
     ) -> Decision:
         """Drive to ``stand``; pre-shape the arm over ``point_in_stand`` in the standing frame."""
         nav = drive_to(s.base, stand, self.nav)
-        preshape = abs(nav.heading_error) < _PRESHAPE_HEADING or nav.distance < 0.6
+        preshape = abs(nav.heading_error) < PRESHAPE_HEADING or nav.distance < 0.6
         if not preshape:
             return Decision("turn", ARM_REST, gripper, (nav.forward, nav.yaw))
         arm_q = self._ik(self._stand_frame(stand, s), np.asarray(point_in_stand) + _UP * PRE)
@@ -221,13 +188,13 @@ class SkillPolicy:
         e_xy, dz = float(np.linalg.norm(tcp[:2] - g[:2])), float(tcp[2] - g[2])
         above = np.asarray(point) + _UP * PRE
         if s.finger < _OPEN:  # closing, or closed on nothing
-            if s.finger > _EMPTY and e_xy < 0.03 and abs(dz) < 0.03:
+            if s.finger > EMPTY and e_xy < 0.03 and abs(dz) < 0.03:
                 return Decision("close", self._hold(frame, point, s), GRIPPER_CLOSE)
             return Decision("reopen", self._hold(frame, above, s), GRIPPER_OPEN)
         if e_xy < 0.012 and dz < 0.006:
             return Decision("close", self._hold(frame, point, s), GRIPPER_CLOSE)
         if e_xy < 0.015 or (e_xy < 0.04 and dz < PRE - 0.02):
-            xy = point[:2] + _CARTESIAN_GAIN * (point[:2] - s.tcp[:2])
+            xy = point[:2] + CARTESIAN_GAIN * (point[:2] - s.tcp[:2])
             step = np.array([*xy, max(point[2], s.tcp[2] - 0.025)])
             return Decision("descend", self._ik(frame, step), GRIPPER_OPEN)
         if dz < 0.7 * PRE:  # low and off to the side: rise before moving over
@@ -257,7 +224,7 @@ class SkillPolicy:
             return Decision("release", self._ik(frame, s.tcp), self._release(s))
         if e_xy < 0.012 or (e_xy < 0.04 and h < PRE - 0.02):
             z = s.tcp[2] + max(DROP - h, -0.025)
-            xy = here[:2] + _CARTESIAN_GAIN * off[:2]
+            xy = here[:2] + CARTESIAN_GAIN * off[:2]
             return Decision("lower", self._ik(frame, np.array([*xy, z])), GRIPPER_CLOSE)
         rise = s.tcp[2] + PRE - h
         if h < 0.7 * PRE:
