@@ -152,7 +152,12 @@ class VariantOutcome:
 
 def _train_finished(run_dir: Path) -> bool | None:
     """True: the last checkpoint is the run's final step; False: unfinished; None: no checkpoint."""
-    last = latest_checkpoint(run_dir)
+    try:
+        last = latest_checkpoint(run_dir)
+    except FileNotFoundError:
+        # A dangling checkpoints/last: the training stage meets it and fails for this variant
+        # alone (reported with its log), rather than the whole sweep failing here.
+        return None
     if last is None:
         return None
     info = checkpoint_meta(last)

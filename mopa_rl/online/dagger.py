@@ -25,9 +25,9 @@ from __future__ import annotations
 
 import copy
 import json
-import os
 import shutil
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -50,6 +50,7 @@ from .best import BEST_LINK, best_index, keep_best, patience_exhausted, prune_ke
 from .collection import make_collector, split_trajectories
 from .mixture import MixturePolicy
 from .rollouts import load_rollouts, skill_of, stage_rollouts
+from .state import BestRecord, DaggerState, IterationRecord, write_json
 
 __all__ = ["DaggerConfig", "beta_at", "run_dagger"]
 
@@ -118,12 +119,6 @@ def beta_at(cfg: DaggerConfig, k: int) -> float:
     return float(min(1.0, max(0.0, cfg.beta0 * cfg.beta_decay ** (k - 1))))
 
 
-def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
-
-
 def _lr_scale_at(tc: Any, step: int) -> float:
     """The imitation schedule's multiplier at ``step`` (``tc`` still holds the imitation run's
     warmup, length and floor)."""
@@ -174,64 +169,136 @@ class DaggerRun:
         self.out.mkdir(parents=True, exist_ok=True)
         self.state_path = self.out / "state.json"
         self.state = self._load_state()
+        # Set when the append folder had to be rolled back: the finished iterations' rollouts
+        # are appended again before training resumes.
+        self.rebuild = False
+        # The acting copy of the learner (the workers' policy), its mixture wrapper and the
+        # collector's trajectory iterator: made with the collector, once per run.
+        self.acting_policy: Any = None
+        self.actor: MixturePolicy | None = None
+        self.batches: Iterator[Any] | None = None
+
+    # -- the loop ---------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        """Evaluate the start (iteration 0), then per iteration: collect -> append -> fit ->
+        evaluate -> keep the best; resumes after the last finished iteration."""
+        cfg = self.cfg
+        start = Path(self.state.checkpoint)
+        tc = _train_config(cfg, start, self.out)
+        self._sync_append_folder(tc)
+        ctx = init_distributed(cfg.device)
+        collector = None
+        try:
+            run = self._training_run(tc, ctx, start)
+            meta = {**run_meta(tc, ctx), "dagger": asdict(cfg)}
+            logger = make_logger(tc, Path(tc.out), run.logger_state)
+            if not self.state.iterations:
+                start_eval = self._evaluate(start, 0)
+                self._record(IterationRecord(0, None, {}, start_eval, checkpoint=str(start)))
+            else:
+                self._record()  # repairs OUT/best after a kill between keeping and recording
+            for k in range(self.state.finished + 1, cfg.iterations + 1):
+                if patience_exhausted(self.state.records(), cfg.patience):
+                    self._stop_early(k)
+                    break
+                if collector is None:
+                    collector = self._make_collector(run)
+                beta = beta_at(cfg, k)
+                trajectories, seconds = self._collect(k, run, collector, beta)
+                appended = self._stage_and_append(k, run, trajectories, beta, seconds)
+                stats = fit(run, k * cfg.train_steps, logger, meta)
+                saved = run.save(meta) or latest_checkpoint(Path(tc.out))
+                record = IterationRecord(
+                    iteration=k,
+                    beta=beta,
+                    collected=_collected(trajectories, appended, seconds, self.skills),
+                    eval=self._evaluate(saved, k),
+                    checkpoint=str(saved),
+                    train={"steps": run.step, "final_loss": stats.final_loss},
+                )
+                self.state.finished = k
+                self._record(record)
+        finally:
+            if collector is not None:
+                collector.shutdown()
+            shutdown(ctx)
+        return json.loads((self.out / "summary.json").read_text())
+
+    def _training_run(self, tc: Any, ctx: Any, start: Path) -> TrainingRun:
+        """The fine-tuning run: from the imitation checkpoint, or from the last finished
+        iteration's checkpoint when resuming (a later one may exist if the run was killed
+        between saving it and recording the iteration)."""
+        train_dir = Path(tc.out)
+        train_dir.mkdir(parents=True, exist_ok=True)
+        run = TrainingRun(tc, ctx, train_dir)
+        if self.rebuild:
+            self._reappend(run)
+        if self.state.finished:
+            last = self.state.iterations[-1].checkpoint
+            if last is None:
+                raise ValueError(
+                    f"{self.state_path}: iteration {self.state.finished} names no checkpoint "
+                    "to resume from; choose another out="
+                )
+            run.load(Path(last))
+        else:
+            run.start_from(start)
+        return run
 
     # -- bookkeeping ------------------------------------------------------------------------
-    def _load_state(self) -> dict[str, Any]:
+    def _load_state(self) -> DaggerState:
         if self.state_path.is_file():
-            state = json.loads(self.state_path.read_text())
+            state = DaggerState.load(self.state_path)
             # The starting point is fixed when a run begins: the same checkpoint= argument
             # continues it even if that imitation run has written newer checkpoints since.
-            same = state.get("checkpoint_arg") == self.cfg.checkpoint
-            if not same and state["checkpoint"] != str(resolve(self.cfg.checkpoint)):
+            same = state.checkpoint_arg == self.cfg.checkpoint
+            if not same and state.checkpoint != str(resolve(self.cfg.checkpoint)):
                 raise ValueError(
-                    f"{self.out} continues a DAgger run from {state['checkpoint']}, not "
+                    f"{self.out} continues a DAgger run from {state.checkpoint}, not "
                     f"checkpoint={self.cfg.checkpoint}; choose another out="
                 )
             return state
-        return {
-            "checkpoint": str(resolve(self.cfg.checkpoint)),
-            "checkpoint_arg": self.cfg.checkpoint,
-            "finished": 0,
-            "appended_episodes": 0,
-            "iterations": [],
-        }
+        return DaggerState(str(resolve(self.cfg.checkpoint)), self.cfg.checkpoint)
 
     def _save_state(self) -> None:
-        _write_json(self.state_path, self.state)
-        its = self.state["iterations"]
-        rows = [{"iteration": it["iteration"], **it["eval"]} for it in its]
-        summary = {"config": asdict(self.cfg), "labels": self.cfg.labels, "iterations": rows}
-        if "best" in self.state:
-            summary["best"] = {**self.state["best"], "link": str(self.out / BEST_LINK)}
-        summary["stopped_early"] = self.state["finished"] < self.cfg.iterations and (
-            patience_exhausted(its, self.cfg.patience)
+        self.state.save(self.state_path)
+        rows = [{"iteration": it.iteration, **it.eval} for it in self.state.iterations]
+        summary: dict[str, Any] = {
+            "config": asdict(self.cfg),
+            "labels": self.cfg.labels,
+            "iterations": rows,
+        }
+        if self.state.best is not None:
+            summary["best"] = {**asdict(self.state.best), "link": str(self.out / BEST_LINK)}
+        summary["stopped_early"] = self.state.finished < self.cfg.iterations and (
+            patience_exhausted(self.state.records(), self.cfg.patience)
         )
-        _write_json(self.out / "summary.json", summary)
+        write_json(self.out / "summary.json", summary)
 
     def _keep_best(self) -> int:
         """Point ``OUT/best`` at the best recorded iteration's checkpoint (kept apart from the
         rotating training checkpoints), record it in the state; returns its iteration."""
-        its = self.state["iterations"]
-        best = its[best_index(its)]
+        its = self.state.iterations
+        best = its[best_index(self.state.records())]
         # Iteration 0 is the imitation checkpoint (records of older runs do not name it).
-        source = Path(best.get("checkpoint") or self.state["checkpoint"])
-        kept = keep_best(self.out, best["iteration"], source)
-        success, ret = score(best["eval"])
-        self.state["best"] = {
-            "iteration": best["iteration"],
-            "checkpoint": str(kept),
-            "source": str(source),
-            "mean": success,
-            "mean_return": ret if ret > float("-inf") else None,
-        }
-        return best["iteration"]
+        source = Path(best.checkpoint or self.state.checkpoint)
+        kept = keep_best(self.out, best.iteration, source)
+        success, ret = score(best.eval)
+        self.state.best = BestRecord(
+            iteration=best.iteration,
+            checkpoint=str(kept),
+            source=str(source),
+            mean=success,
+            mean_return=ret if ret > float("-inf") else None,
+        )
+        return best.iteration
 
-    def _record(self, record: dict[str, Any] | None = None) -> None:
+    def _record(self, record: IterationRecord | None = None) -> None:
         """Add a finished iteration (none: just reconcile after a restart) and keep the best:
         its copy and link first, then the state, then remove former bests' copies, so a kill at
         any point leaves the recorded best's copy in place for the next start to link again."""
         if record is not None:
-            self.state["iterations"].append(record)
+            self.state.iterations.append(record)
         best = self._keep_best()
         self._save_state()
         prune_kept(self.out, best)
@@ -242,66 +309,17 @@ class DaggerRun:
         append = Path(tc.data.append_dir)
         marker = self.out / "appended.json"
         seen = json.loads(marker.read_text()) if marker.is_file() else {"episodes": 0}
-        clean = not seen.get("dirty") and seen["episodes"] == self.state["appended_episodes"]
-        if self.state["finished"] == 0:
+        clean = not seen.get("dirty") and seen["episodes"] == self.state.appended_episodes
+        if self.state.finished == 0:
             # Nothing finished: start the train folder and the appended rows afresh.
             shutil.rmtree(Path(tc.out) / CHECKPOINTS, ignore_errors=True)
             clean = clean and seen["episodes"] == 0
         if not clean:
             shutil.rmtree(append, ignore_errors=True)
-            self._rebuild = True
-
-    # -- the loop ---------------------------------------------------------------------------
-    def run(self) -> dict[str, Any]:
-        cfg = self.cfg
-        ckpt = Path(self.state["checkpoint"])
-        tc = _train_config(cfg, ckpt, self.out)
-        self._rebuild = False
-        self._sync_append_folder(tc)
-        ctx = init_distributed(cfg.device)
-        try:
-            train_dir = Path(tc.out)
-            train_dir.mkdir(parents=True, exist_ok=True)
-            run = TrainingRun(tc, ctx, train_dir)
-            if self._rebuild:
-                self._reappend(run)
-            if self.state["finished"]:
-                # The checkpoint of the last finished iteration (a later one may exist if the run
-                # was killed between saving it and recording the iteration).
-                run.load(Path(self.state["iterations"][-1]["checkpoint"]))
-            else:
-                run.start_from(ckpt)
-            meta = {**run_meta(tc, ctx), "dagger": asdict(cfg)}
-            logger = make_logger(tc, train_dir, run.logger_state)
-            if self.state["finished"] == 0 and not self.state["iterations"]:
-                report = self._evaluate(ckpt, 0)
-                record = {"iteration": 0, "beta": None, "collected": {}, "eval": report}
-                self._record({**record, "checkpoint": str(ckpt)})
-            else:
-                self._record()  # repairs OUT/best after a kill between keeping and recording
-            collector = None
-            try:
-                for k in range(self.state["finished"] + 1, cfg.iterations + 1):
-                    if patience_exhausted(self.state["iterations"], cfg.patience):
-                        self._stop_early(k)
-                        break
-                    if collector is None:
-                        collector = self._make_collector(run)
-                    record = self._iteration(k, run, collector, fit, logger, meta)
-                    saved = run.save(meta) or latest_checkpoint(train_dir)
-                    record["eval"] = self._evaluate(saved, k)
-                    record["checkpoint"] = str(saved)
-                    self.state["finished"] = k
-                    self._record(record)
-            finally:
-                if collector is not None:
-                    collector.shutdown()
-        finally:
-            shutdown(ctx)
-        return json.loads((self.out / "summary.json").read_text())
+            self.rebuild = True
 
     def _stop_early(self, k: int) -> None:
-        best = self.state["best"]["iteration"]
+        best = self.state.best.iteration if self.state.best is not None else 0
         print(
             f"[dagger] early stop before iteration {k}: no better held-out score than iteration "
             f"{best}'s for {self.cfg.patience} iteration(s) (patience={self.cfg.patience})",
@@ -309,57 +327,58 @@ class DaggerRun:
         )
         self._save_state()
 
-    def _acting(self, run: Any) -> Any:
+    # -- collect ----------------------------------------------------------------------------
+    def _make_collector(self, run: TrainingRun) -> Any:
         # The workers act with a copy: training keeps changing the learner's own weights.
-        self._acting_policy = copy.deepcopy(
-            run.ema.module if run.ema is not None else run.policy
-        ).eval()
-        return MixturePolicy(make_chunk_executor(self._acting_policy), beta=1.0, seed=self.cfg.seed)
-
-    def _make_collector(self, run: Any) -> Any:
-        self._actor = self._acting(run)
+        source = run.ema.module if run.ema is not None else run.policy
+        self.acting_policy = copy.deepcopy(source).eval()
+        self.actor = MixturePolicy(
+            make_chunk_executor(self.acting_policy), beta=1.0, seed=self.cfg.seed
+        )
         # A policy that reads no camera (the state-only baseline) collects in state mode: its
         # buffer stores no images, so rendering them would only cost time.
-        obs_mode = "rgb" if self._acting_policy.cameras else "state"
-        return make_collector(
+        obs_mode = "rgb" if self.acting_policy.cameras else "state"
+        collector = make_collector(
             self.skills,
-            self._actor,
+            self.actor,
             episodes=self.cfg.episodes_per_skill * len(self.skills),
             obs_mode=obs_mode,
             workers_per_skill=self.cfg.workers_per_skill,
-            seed=self.cfg.seed * 7919 + 1000 * self.state["finished"],
+            seed=self.cfg.seed * 7919 + 1000 * self.state.finished,
             kind=self.cfg.collector,
             max_steps=self.cfg.max_steps,
             ray_address=self.cfg.ray_address,
             coach=self.cfg.coach,
             workers=self.cfg.workers,
         )
+        # One iterator for the whole run: a collector's trajectory iterator does not restart.
+        self.batches = iter(collector)
+        return collector
 
-    def _push_weights(self, run: Any, collector: Any, beta: float) -> None:
+    def _push_weights(self, run: TrainingRun, collector: Any, beta: float) -> None:
         """Learner weights and beta into the acting copy, then to the workers (TorchRL's weight
         update, no files)."""
+        assert self.actor is not None, "the collector is made before weights are pushed"
         source = run.ema.module if run.ema is not None else run.policy
-        self._acting_policy.load_state_dict(source.state_dict(), strict=True)
-        self._actor.set_beta(beta)
-        collector.update_policy_weights_(TensorDict.from_module(self._actor))
+        self.acting_policy.load_state_dict(source.state_dict(), strict=True)
+        self.actor.set_beta(beta)
+        collector.update_policy_weights_(TensorDict.from_module(self.actor))
 
-    def _iteration(
-        self, k: int, run: Any, collector: Any, fit: Any, logger: Any, meta: dict[str, Any]
-    ) -> dict[str, Any]:
-        cfg = self.cfg
-        beta = beta_at(cfg, k)
+    def _collect(
+        self, k: int, run: TrainingRun, collector: Any, beta: float
+    ) -> tuple[list[Any], float]:
+        """Roll out the mixture with expert probability ``beta`` until every skill has
+        ``episodes_per_skill`` finished episodes; returns the trajectories and the seconds."""
+        assert self.batches is not None, "the collector is made before collecting"
         self._push_weights(run, collector, beta)
         t0 = time.perf_counter()
         trajectories: list[Any] = []
         counts = dict.fromkeys(self.skills, 0)
-        # One iterator for the whole run: a collector's trajectory iterator does not restart.
-        if getattr(self, "_batches", None) is None:
-            self._batches = iter(collector)
         # Per skill, not in total: a worker cycling through 4 skills gives each fewer episodes
         # than one cycling through 3 in the same time.
-        while min(counts.values()) < cfg.episodes_per_skill:
+        while min(counts.values()) < self.cfg.episodes_per_skill:
             try:
-                batch = next(self._batches)
+                batch = next(self.batches)
             except RuntimeError as err:
                 raise RuntimeError(
                     f"DAgger iteration {k}: a rollout worker failed (its traceback is printed "
@@ -368,48 +387,33 @@ class DaggerRun:
             for t in split_trajectories(batch):
                 trajectories.append(t)
                 counts[skill_of(t.instruction, self.skills)] += 1
-        seconds = time.perf_counter() - t0
-        frames = sum(t.length for t in trajectories)
+        return trajectories, time.perf_counter() - t0
+
+    # -- append -----------------------------------------------------------------------------
+    def _stage_and_append(
+        self, k: int, run: TrainingRun, trajectories: list[Any], beta: float, seconds: float
+    ) -> list[Any]:
+        """Stage the rollouts to ``OUT/iter_k/rollouts`` (atomically), then append them to the
+        replay buffer; returns the appended episodes."""
         it_dir = self.out / f"iter_{k}"
         it_dir.mkdir(parents=True, exist_ok=True)
         episodes = stage_rollouts(
-            it_dir / "rollouts", trajectories, self.skills, run.buffer.meta.cameras, cfg.labels
+            it_dir / "rollouts", trajectories, self.skills, run.buffer.meta.cameras, self.cfg.labels
         )
         self._append(run, it_dir / "rollouts")
+        frames = sum(t.length for t in trajectories)
         print(
             f"[dagger] iteration {k}: beta={beta:.3f}, {len(trajectories)} rollouts "
             f"({frames} frames, {frames / max(seconds, 1e-9):.1f} frames/s), "
             f"{sum(t.success for t in trajectories)} successful, {len(episodes)} appended",
             flush=True,
         )
-        stats = fit(run, k * cfg.train_steps, logger, meta)
-        per_skill: dict[str, dict[str, int]] = {}
-        for t in trajectories:
-            s = per_skill.setdefault(
-                skill_of(t.instruction, self.skills), {"rollouts": 0, "successes": 0}
-            )
-            s["rollouts"] += 1
-            s["successes"] += int(t.success)
-        return {
-            "iteration": k,
-            "beta": beta,
-            "collected": {
-                "rollouts": len(trajectories),
-                "successful": int(sum(t.success for t in trajectories)),
-                "frames": frames,
-                "seconds": seconds,
-                "frames_per_s": frames / max(seconds, 1e-9),
-                "appended_episodes": len(episodes),
-                "appended_frames": sum(e.length for e in episodes),
-                "per_skill": per_skill,
-            },
-            "train": {"steps": run.step, "final_loss": stats.final_loss},
-        }
+        return episodes
 
-    def _append(self, run: Any, staged: Path) -> None:
+    def _append(self, run: TrainingRun, staged: Path) -> None:
         data, episodes = load_rollouts(staged)
         marker = self.out / "appended.json"
-        _write_json(marker, {"episodes": self.state["appended_episodes"], "dirty": True})
+        write_json(marker, {"episodes": self.state.appended_episodes, "dirty": True})
         for e in episodes:
             run.buffer.append_episode(
                 data[e.start : e.start + e.length],
@@ -418,16 +422,17 @@ class DaggerRun:
                 source=f"dagger:{staged.parent.name}",
                 seed=e.seed,
             )
-        self.state["appended_episodes"] += len(episodes)
-        _write_json(marker, {"episodes": self.state["appended_episodes"], "dirty": False})
+        self.state.appended_episodes += len(episodes)
+        write_json(marker, {"episodes": self.state.appended_episodes, "dirty": False})
 
-    def _reappend(self, run: Any) -> None:
+    def _reappend(self, run: TrainingRun) -> None:
         """Re-append the staged rollouts of the finished iterations (after a rollback)."""
-        self.state["appended_episodes"] = 0
-        for k in range(1, self.state["finished"] + 1):
+        self.state.appended_episodes = 0
+        for k in range(1, self.state.finished + 1):
             self._append(run, self.out / f"iter_{k}" / "rollouts")
 
-    def _evaluate(self, ckpt: Path, k: int) -> dict:
+    # -- evaluate ---------------------------------------------------------------------------
+    def _evaluate(self, ckpt: Path, k: int) -> dict[str, Any]:
         """The paper's protocol on ``ckpt``, the same held-out seeds every iteration."""
         cfg = self.cfg
         report, _ = evaluate_suite(
@@ -442,6 +447,28 @@ class DaggerRun:
         )
         print(f"[dagger] iteration {k} evaluation: suite mean {report.mean:.1f}%", flush=True)
         return report.to_dict()
+
+
+def _collected(
+    trajectories: list[Any], appended: list[Any], seconds: float, skills: list[str]
+) -> dict[str, Any]:
+    """The collection summary of one iteration (``IterationRecord.collected``)."""
+    frames = sum(t.length for t in trajectories)
+    per_skill: dict[str, dict[str, int]] = {}
+    for t in trajectories:
+        s = per_skill.setdefault(skill_of(t.instruction, skills), {"rollouts": 0, "successes": 0})
+        s["rollouts"] += 1
+        s["successes"] += int(t.success)
+    return {
+        "rollouts": len(trajectories),
+        "successful": int(sum(t.success for t in trajectories)),
+        "frames": frames,
+        "seconds": seconds,
+        "frames_per_s": frames / max(seconds, 1e-9),
+        "appended_episodes": len(appended),
+        "appended_frames": sum(e.length for e in appended),
+        "per_skill": per_skill,
+    }
 
 
 def run_dagger(cfg: DaggerConfig | Any) -> dict[str, Any]:
