@@ -215,7 +215,7 @@ def test_dagger_script_writes_the_summary_and_curve(
         text=True,
         timeout=300,
     )
-    assert bad.returncode != 0 and "neither a checkpoint folder" in bad.stderr
+    assert bad.returncode != 0 and "nope' does not exist" in bad.stderr
 
 
 @pytest.mark.sim
