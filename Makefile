@@ -29,7 +29,7 @@ format: setup
 	$(VENV)/bin/ruff check --fix .
 
 bench-env: setup
-	$(PY) scripts/bench_env.py
+	$(PY) scripts/bench/env.py
 
 clean:
 	rm -rf .pytest_cache .ruff_cache quickstart_out bench_out

@@ -1,4 +1,4 @@
-# scripts/bench_env.py: env throughput (see the script's docstring).
+# scripts/bench/env.py: env throughput (see the script's docstring).
 defaults:
   - bench_env_schema
   - env: pick_cube_fetch

@@ -1,4 +1,4 @@
-# scripts/bench_online.py: collection throughput with MoPA in the loop.
+# scripts/bench/online.py: collection throughput with MoPA in the loop.
 defaults:
   - bench_online_schema
   - _self_

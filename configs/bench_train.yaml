@@ -1,4 +1,4 @@
-# scripts/bench_train.py: training throughput and data-wait share (tiny preset, CPU).
+# scripts/bench/train.py: training throughput and data-wait share (tiny preset, CPU).
 defaults:
   - bench_train_schema
   - _self_

@@ -1,4 +1,4 @@
-"""Smoke run of scripts/bench_data.py with tiny sizes, through its own entry point."""
+"""Smoke run of scripts/bench/data.py with tiny sizes, through its own entry point."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def test_bench_data_runs_and_reports(tmp_path: Path) -> None:
     ]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.run(
-        [sys.executable, str(REPO / "scripts" / "bench_data.py"), *overrides],
+        [sys.executable, str(REPO / "scripts" / "bench" / "data.py"), *overrides],
         env=env,
         capture_output=True,
         text=True,

@@ -1,4 +1,4 @@
-"""Smoke run of scripts/bench_policy.py with tiny settings (subprocess, as users run it)."""
+"""Smoke run of scripts/bench/policy.py with tiny settings (subprocess, as users run it)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ def test_bench_policy_smoke(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
     cmd = [
         sys.executable,
-        str(ROOT / "scripts" / "bench_policy.py"),
+        str(ROOT / "scripts" / "bench" / "policy.py"),
         "--batch", "2",
         "--repeats", "1",
         "--override", "model.image_size=[64,64]",
@@ -35,7 +35,7 @@ def test_bench_policy_2b_random_params_only(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
     cmd = [
         sys.executable,
-        str(ROOT / "scripts" / "bench_policy.py"),
+        str(ROOT / "scripts" / "bench" / "policy.py"),
         "--model", "qwen3vl_2b_random",
         "--params-only",
         "--json", str(out),

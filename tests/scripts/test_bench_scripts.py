@@ -1,4 +1,4 @@
-"""Smoke runs of the benchmark and demo scripts that had none, through their entry points with
+"""Smoke runs of the benchmark scripts (``scripts/bench/``) and the demo viewer, through their entry points with
 tiny settings (a subprocess each, as users run them): they finish and write what they promise."""
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def _run(script: str, *overrides: str, timeout: int = 600) -> str:
 def test_bench_train_smoke(tmp_path: Path) -> None:
     out = tmp_path / "train"
     stdout = _run(
-        "bench_train.py", "steps=3", "batch_size=4", "prefetch=[0]", "threads=1", f"out={out}"
+        "bench/train.py", "steps=3", "batch_size=4", "prefetch=[0]", "threads=1", f"out={out}"
     )
     rows = json.loads((out / "bench_train.json").read_text())
     assert [r["prefetch"] for r in rows] == [0] and rows[0]["samples_per_s"] > 0
@@ -42,7 +42,7 @@ def test_bench_train_smoke(tmp_path: Path) -> None:
 def test_bench_env_smoke(tmp_path: Path) -> None:
     out = tmp_path / "env"
     _run(
-        "bench_env.py",
+        "bench/env.py",
         "env=pick_cube_fetch_state",
         "steps=20",
         "repeats=1",
@@ -63,7 +63,7 @@ def test_bench_env_smoke(tmp_path: Path) -> None:
 def test_bench_online_evaluation_loop_smoke(tmp_path: Path) -> None:
     out = tmp_path / "online"
     _run(
-        "bench_online.py",
+        "bench/online.py",
         "workers=[]",
         "eval_episodes=1",
         "max_steps=4",
@@ -82,3 +82,31 @@ def test_show_env_writes_the_camera_strip_and_video(tmp_path: Path) -> None:
     stdout = _run("show_env.py", "env=minihab_pick_apple", "steps=3", f"out={out}")
     assert (out / "cameras.png").stat().st_size > 0 and (out / "cameras.mp4").stat().st_size > 0
     assert "3 steps at" in stdout
+
+
+@pytest.mark.sim
+@pytest.mark.render
+@pytest.mark.slow
+def test_bench_minihab_success_and_throughput_smoke(tmp_path: Path) -> None:
+    out = tmp_path / "minihab"
+    stdout = _run(
+        "bench/minihab.py",
+        "suite=MiniHAB-Drawer",
+        "episodes=1",
+        "demo_episodes_per_skill=1",
+        "workers=[1]",
+        f"out={out}",
+    )
+    report = json.loads((out / "bench_minihab.json").read_text())
+    assert len(report["success"]) == 2 and len(report["throughput"]) == 1
+    assert report["throughput"][0]["workers"] == 1 and report["throughput"][0]["per_minute"] > 0
+    assert "Expert success" in stdout and (out / "bench_minihab.md").is_file()
+
+
+def test_bench_minihab_names_unknown_parts(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "bench" / "minihab.py"), "parts=[speed]",
+         f"out={tmp_path}"],
+        capture_output=True, text=True, timeout=300, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode != 0 and "parts may contain 'success' and 'throughput'" in proc.stderr

@@ -14,7 +14,7 @@ from mopa_rl.envs.minihab import SUITES
 
 SETTABLE = SUITES["MiniHAB-SetTable"]
 #: Seeds 0-3 the expert fails, per skill. With MS-HAB's spawn procedure it succeeds on all 28
-#: (in 82-161 steps; 97-100% over 100 held-out seeds, scripts/bench_minihab.py).
+#: (in 82-161 steps; 97-100% over 100 held-out seeds, scripts/bench/minihab.py).
 KNOWN_MISSES: dict[str, set[int]] = {}
 
 

@@ -1,8 +1,8 @@
 """Benchmark the MoPA policy: parameter counts, a training step, a chunk, and the chunk-cost check.
 
-    python scripts/bench_policy.py                          # tiny preset on CPU, batch 64
-    python scripts/bench_policy.py --model qwen3vl_2b_random --device cuda   # random-init 2B, bf16
-    python scripts/bench_policy.py --model qwen3vl_2b --device cuda \\
+    python scripts/bench/policy.py                          # tiny preset on CPU, batch 64
+    python scripts/bench/policy.py --model qwen3vl_2b_random --device cuda   # random-init 2B, bf16
+    python scripts/bench/policy.py --model qwen3vl_2b --device cuda \\
         --override model.backbone.pretrained_dir=/path/to/Qwen3-VL-2B-Instruct
 
 The model config is composed from ``configs/model/<model>.yaml`` (Hydra), so the benchmark runs
@@ -28,7 +28,7 @@ from mopa_rl.models import MoPAPolicy, make_policy, register_configs
 from mopa_rl.models.config import PolicyConfig, to_policy_config
 from mopa_rl.objectives.flow_matching import CoupledFlowMatchingLoss
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 SKILLS = (
     "pick the apple",
     "pick the bowl",

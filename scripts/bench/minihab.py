@@ -1,7 +1,7 @@
 """MiniHAB benchmark: expert success per skill (state mode) and demo throughput (RGB).
 
-    python scripts/bench_minihab.py                              # 100 episodes per skill, 1 and 2 workers
-    python scripts/bench_minihab.py episodes=20 demo_episodes_per_skill=1 workers=[1]
+    python scripts/bench/minihab.py                              # 100 episodes per skill, 1 and 2 workers
+    python scripts/bench/minihab.py episodes=20 demo_episodes_per_skill=1 workers=[1]
 
 (1) Each skill's expert runs ``episodes`` held-out episodes (seeds from
 ``mopa_rl.splits.eval_seeds(eval_run, episodes)``). (2) ``scripts/make_demos.py``'s generator writes
@@ -103,7 +103,7 @@ def _throughput_table(cfg: BenchMiniHABConfig, out: Path) -> tuple[str, list[dic
     return "\n".join(lines), rows
 
 
-@hydra.main(version_base="1.3", config_path="../configs", config_name="bench_minihab")
+@hydra.main(version_base="1.3", config_path="../../configs", config_name="bench_minihab")
 def main(cfg: Any) -> None:
     bench: BenchMiniHABConfig = OmegaConf.to_object(cfg)
     unknown = set(bench.parts) - {"success", "throughput"}

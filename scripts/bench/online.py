@@ -1,11 +1,11 @@
 """Online collection benchmark: frames/s with MoPA in the loop for 1..N worker processes, and the
 share of collection time spent in policy inference.
 
-    python scripts/bench_online.py                                  # tiny MoPA (random init), RGB
-    python scripts/bench_online.py checkpoint=runs/tiny workers=[1,2] frames=600
-    python scripts/bench_online.py suite=MiniHAB-SetTable workers=[2,7] frames=1400   # all skills
-    python scripts/bench_online.py suite=MiniHAB-SetTable workers=[2,7] obs_mode=state beta=1
-    python scripts/bench_online.py workers=[] eval_episodes=4 n_exec=[1,2,4]   # cameras on demand
+    python scripts/bench/online.py                                  # tiny MoPA (random init), RGB
+    python scripts/bench/online.py checkpoint=runs/tiny workers=[1,2] frames=600
+    python scripts/bench/online.py suite=MiniHAB-SetTable workers=[2,7] frames=1400   # all skills
+    python scripts/bench/online.py suite=MiniHAB-SetTable workers=[2,7] obs_mode=state beta=1
+    python scripts/bench/online.py workers=[] eval_episodes=4 n_exec=[1,2,4]   # cameras on demand
 
 (1) ``MultiSyncCollector`` (``mopa_rl.online.make_collector``) with the mixture policy at beta=0
 (the learner acts every step: 2 of 4 actions, then replan), each worker one CPU simulation of
@@ -195,7 +195,7 @@ def _eval_loop(cfg: BenchOnlineConfig) -> list[dict[str, Any]]:
     return rows
 
 
-@hydra.main(version_base="1.3", config_path="../configs", config_name="bench_online")
+@hydra.main(version_base="1.3", config_path="../../configs", config_name="bench_online")
 def main(cfg: Any) -> None:
     from mopa_rl.online.collection import usable_cpus
 

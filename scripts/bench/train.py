@@ -4,8 +4,8 @@ Writes a small MS-HAB-format demo set (synthetic episodes with 128x128 images, o
 then runs ``mopa_rl.train.loop.train`` for ``steps`` steps with the demo buffer's background
 prefetch off and on, and prints a markdown table.
 
-    python scripts/bench_train.py                        # defaults
-    python scripts/bench_train.py steps=100 batch_size=64 data_dir=quickstart_out/demos
+    python scripts/bench/train.py                        # defaults
+    python scripts/bench/train.py steps=100 batch_size=64 data_dir=quickstart_out/demos
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def _run(
     }
 
 
-@hydra.main(version_base="1.3", config_path="../configs", config_name="bench_train")
+@hydra.main(version_base="1.3", config_path="../../configs", config_name="bench_train")
 def main(dcfg: Any) -> None:
     bench: BenchTrainConfig = OmegaConf.to_object(dcfg)
     with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:

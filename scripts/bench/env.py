@@ -11,8 +11,8 @@ The wrapper's overhead is (b) against (a); its split between our ``_step``/``_re
 TorchRL's generic rollout loop is measured by timing the calls. Prints a markdown table and
 writes it (plus JSON) to ``out``.
 
-    python scripts/bench_env.py                      # defaults
-    python scripts/bench_env.py steps=2000 rgb_steps=200 workers=[1,2]
+    python scripts/bench/env.py                      # defaults
+    python scripts/bench/env.py steps=2000 rgb_steps=200 workers=[1,2]
 """
 
 from __future__ import annotations
@@ -199,7 +199,7 @@ def _table(rows: list[dict[str, Any]], workers: list[int]) -> str:
     return "\n".join(lines)
 
 
-@hydra.main(version_base="1.3", config_path="../configs", config_name="bench_env")
+@hydra.main(version_base="1.3", config_path="../../configs", config_name="bench_env")
 def main(cfg: Any) -> None:
     bench: BenchEnvConfig = OmegaConf.to_object(cfg)
     torch.set_num_threads(1)

@@ -9,8 +9,8 @@ distinct episodes; only generation gets faster. Conversion and sampling run in c
 that each reports its own peak RSS, and "cold" measurements drop the files from the page cache
 first (``posix_fadvise(DONTNEED)``). Prints a markdown table and writes it (plus JSON) to ``out``.
 
-    python scripts/bench_data.py                              # 1 GB and 4 GB sources
-    python scripts/bench_data.py sizes_gb=[0.5,2] train_step_ms=250
+    python scripts/bench/data.py                              # 1 GB and 4 GB sources
+    python scripts/bench/data.py sizes_gb=[0.5,2] train_step_ms=250
 """
 
 from __future__ import annotations
