@@ -17,7 +17,7 @@ from .vulkan import VulkanUnavailableError, probe_render_device
 
 # Registers the MiniHAB skill ids with ManiSkill (mopa_rl.envs.minihab.SUITES lists them).
 from . import minihab  # noqa: F401  isort: skip
-from .minihab.experts import MiniHABExpert, make_expert  # isort: skip
+from .minihab.demonstrators import MiniHABExpert, make_expert  # isort: skip
 
 __all__ = [
     "MSHAB_ENV_IDS",

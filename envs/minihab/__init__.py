@@ -8,9 +8,9 @@ lists them per suite. Build one with :func:`mopa_rl.envs.make_env` and label any
 """
 
 from .suites import MAX_EPISODE_STEPS, SKILLS, SUITES, SkillSpec, suite_skills  # isort: skip
+from .demonstrator_label import EXPERT_ACTION_KEY, ExpertLabel
+from .demonstrators import MiniHABExpert, make_expert
 from .env import MiniHABEnv
-from .expert_label import EXPERT_ACTION_KEY, ExpertLabel
-from .experts import MiniHABExpert, make_expert
 from .skills import (
     SKILL_ENVS,
     CloseDrawerEnv,

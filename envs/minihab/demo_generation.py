@@ -67,7 +67,7 @@ def _init_worker(
 
 
 def _worker_episode(skill: str, seed: int) -> EpisodeRecord:
-    from .experts import make_expert
+    from .demonstrators import make_expert
 
     if _WORKER.get("skill") != skill:  # one env per worker: close the previous skill's
         if _WORKER.get("env") is not None:

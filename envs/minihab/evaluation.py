@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from ..factory import make_env
-from .experts import make_expert
+from .demonstrators import make_expert
 
 __all__ = ["ExpertStats", "run_expert"]
 

@@ -74,7 +74,7 @@ class EnvFactory:
         )
         transforms = [InitTracker()]
         if self.label:
-            from mopa_rl.envs.minihab.expert_label import ExpertLabel
+            from mopa_rl.envs.minihab.demonstrator_label import ExpertLabel
 
             transforms.append(ExpertLabel(coach=self.coach))
         return TransformedEnv(env, Compose(*transforms))

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from mopa_rl.envs import ManiSkillEnv, make_env
-from mopa_rl.envs.minihab.experts_arm import ARM_REST, GRIPPER_CLOSE, joint_action
+from mopa_rl.envs.minihab.demonstrators.arm import ARM_REST, GRIPPER_CLOSE, joint_action
 
 
 def hold_action(env: ManiSkillEnv, gripper: float = GRIPPER_CLOSE) -> torch.Tensor:

@@ -9,7 +9,7 @@ import torch
 from mani_skill.utils.structs import Pose
 
 from mopa_rl.envs.minihab import checks as C
-from mopa_rl.envs.minihab.experts_arm import GRIPPER_CLOSE, GRIPPER_OPEN
+from mopa_rl.envs.minihab.demonstrators.arm import GRIPPER_CLOSE, GRIPPER_OPEN
 from mopa_rl.envs.minihab.grasps import grasp_in_gripper, held_finger_opening
 
 REST = torch.tensor([[0.0, 0.0, 0.0, *C.REST_QPOS, 0.02, 0.02]])

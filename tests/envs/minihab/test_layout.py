@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mopa_rl.envs.minihab.demonstrators.arm import ARM_REST
 from mopa_rl.envs.minihab.episode import (
     ARM_NOISE,
     FURNITURE_START_BOX,
@@ -16,7 +17,6 @@ from mopa_rl.envs.minihab.episode import (
     sample_furniture_layout,
     sample_layout,
 )
-from mopa_rl.envs.minihab.experts_arm import ARM_REST
 from mopa_rl.envs.minihab.kinematics import FetchArmIK
 from mopa_rl.envs.minihab.layout import (
     COUNTER,

@@ -16,7 +16,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 
-from .experts import MiniHABExpert
+from .demonstrators import MiniHABExpert
 
 __all__ = ["EXPERT_ACTION_KEY", "ExpertLabel"]
 

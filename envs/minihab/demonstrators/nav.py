@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .layout import APPROACH_BACKOFF, approach_point, wrap_angle
+from ..layout import APPROACH_BACKOFF, approach_point, wrap_angle
 
 __all__ = ["BaseCommand", "NavConfig", "TrackConfig", "drive_to", "track_pose"]
 

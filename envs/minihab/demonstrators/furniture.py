@@ -24,8 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .experts_arm import ARM_REST, GRIPPER_CLOSE, TORSO_REST, ArmTargets, Frame
-from .experts_core import (
+from ..furniture import CLOSE_FRAC, DoorSpec, DrawerSpec, furniture
+from ..grasps import gripper_action
+from ..layout import wrap_angle
+from .arm import ARM_REST, GRIPPER_CLOSE, TORSO_REST, ArmTargets, Frame
+from .core import (
     EMPTY,
     PRESHAPE_HEADING,
     ZONE,
@@ -35,11 +38,8 @@ from .experts_core import (
     search_radius,
     standing,
 )
-from .experts_nav import NavConfig, drive_to, track_pose
-from .experts_state import Snapshot
-from .furniture import CLOSE_FRAC, DoorSpec, DrawerSpec, furniture
-from .grasps import gripper_action
-from .layout import wrap_angle
+from .nav import NavConfig, drive_to, track_pose
+from .state import Snapshot
 
 __all__ = ["FurniturePolicy", "Plan", "plan_for"]
 

@@ -23,9 +23,9 @@ from tensordict.nn import TensorDictModuleBase
 
 from mopa_rl.keys import ACTION_KEY
 
-from .env import MiniHABEnv
-from .experts_skills import SkillPolicy
-from .experts_state import snapshot
+from ..env import MiniHABEnv
+from .skills import SkillPolicy
+from .state import snapshot
 
 __all__ = ["MiniHABExpert", "make_expert"]
 

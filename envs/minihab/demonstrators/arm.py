@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checks import REST_QPOS
-from .kinematics import FetchArmIK
+from ..checks import REST_QPOS
+from ..kinematics import FetchArmIK
 
 __all__ = [
     "ARM_REST",

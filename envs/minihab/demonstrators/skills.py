@@ -14,8 +14,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from .experts_arm import ARM_REST, GRIPPER_CLOSE, GRIPPER_OPEN, ArmTargets, Frame
-from .experts_core import (
+from ..grasps import (
+    BOWL_GRASP_BELOW_RIM,
+    apple_grasp_point,
+    bowl_grasp_point,
+    gripper_action,
+    held_finger_opening,
+    release_opening,
+)
+from ..layout import TABLE, fixture_under, nearest_access, stand_pose
+from .arm import ARM_REST, GRIPPER_CLOSE, GRIPPER_OPEN, ArmTargets, Frame
+from .core import (
     CARTESIAN_GAIN,
     EMPTY,
     NEAR,
@@ -27,18 +36,9 @@ from .experts_core import (
     search_radius,
     standing,
 )
-from .experts_furniture import FurniturePolicy
-from .experts_nav import NavConfig, drive_to
-from .experts_state import Snapshot
-from .grasps import (
-    BOWL_GRASP_BELOW_RIM,
-    apple_grasp_point,
-    bowl_grasp_point,
-    gripper_action,
-    held_finger_opening,
-    release_opening,
-)
-from .layout import TABLE, fixture_under, nearest_access, stand_pose
+from .furniture import FurniturePolicy
+from .nav import NavConfig, drive_to
+from .state import Snapshot
 
 __all__ = ["SkillPolicy"]
 

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .experts_arm import ARM_REST, TORSO_REST, joint_action
-from .experts_state import Snapshot
-from .layout import wrap_angle
+from ..layout import wrap_angle
+from .arm import ARM_REST, TORSO_REST, joint_action
+from .state import Snapshot
 
 __all__ = [
     "CARTESIAN_GAIN",

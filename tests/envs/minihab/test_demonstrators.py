@@ -96,7 +96,7 @@ def _park_beside_stand_pose(env, lateral: float, seed: int = 3):
     learner's base may stop); returns the reset tensordict (the experts read the simulator)."""
     import numpy as np
 
-    from mopa_rl.envs.minihab.experts_state import snapshot
+    from mopa_rl.envs.minihab.demonstrators.state import snapshot
     from mopa_rl.envs.minihab.layout import fixture_under, nearest_access, stand_pose
 
     td = env.reset(seed=seed)
@@ -123,7 +123,7 @@ def _run(env, expert, td, steps: int = 160) -> tuple[bool, int]:
 def test_coach_works_from_a_base_parked_beside_the_stand_pose(minihab_env) -> None:
     """DAgger's labeller: 9-11 cm to the side, the exact expert backs up to re-enter (a manoeuvre
     the demos never show; at 11 cm it runs out of time), the coach grasps from where it is."""
-    from mopa_rl.envs.minihab.experts_state import snapshot
+    from mopa_rl.envs.minihab.demonstrators.state import snapshot
 
     env = minihab_env("MiniHAB-PickApple-v0")
     exact, coach = make_expert(env), make_expert(env, coach=True)
@@ -163,7 +163,7 @@ def test_collector_envs_label_with_the_coach_when_asked() -> None:
 def _unicycle(base: np.ndarray, stand: np.ndarray, cfg, steps: int) -> int | None:
     """Drive a kinematic base (speeds reach the command with a lag of a few steps, as Fetch's)
     with :func:`drive_to`; the step it arrives at, or ``None``."""
-    from mopa_rl.envs.minihab.experts_nav import drive_to
+    from mopa_rl.envs.minihab.demonstrators.nav import drive_to
 
     pose, v, w = np.array(base, dtype=np.float64), 0.0, 0.0
     for t in range(steps):
@@ -185,7 +185,7 @@ def _in_stand_frame(stand: np.ndarray, along: float, lateral: float, yaw: float)
 def test_corridor_follower_fixes_a_sideways_offset_without_shuttling() -> None:
     """6 cm to the side, 0.22 m short of the stand pose: it backed up and drove in 0.1 m at a
     time, undoing its own steering, for 100 steps (Open Fridge seed 1000000024)."""
-    from mopa_rl.envs.minihab.experts_nav import NavConfig
+    from mopa_rl.envs.minihab.demonstrators.nav import NavConfig
     from mopa_rl.envs.minihab.furniture import FRIDGE
 
     stand = FRIDGE.stand(0.0)
@@ -197,7 +197,7 @@ def test_corridor_follower_fixes_a_sideways_offset_without_shuttling() -> None:
 def test_furniture_base_backs_out_instead_of_turning_round() -> None:
     """Between the stand pose and the fixture, facing it (the Open/Close start box): the
     furniture experts back straight out to the approach point; Pick/Place keep turning round."""
-    from mopa_rl.envs.minihab.experts_nav import NavConfig, drive_to
+    from mopa_rl.envs.minihab.demonstrators.nav import NavConfig, drive_to
     from mopa_rl.envs.minihab.furniture import DRAWER
 
     stand = DRAWER.stand(0.0)
@@ -215,8 +215,8 @@ def test_fridge_grip_keeps_the_arm_near_rest() -> None:
     """The fridge grip (torso lowered, a steeper approach) leaves every arm joint within 1.5 rad
     of rest (the wrist flex was 2.0 rad away: 50 steps back to rest), with 4 cm of reach to
     spare either way along the approach."""
-    from mopa_rl.envs.minihab.experts_arm import ARM_REST, Frame
-    from mopa_rl.envs.minihab.experts_furniture import FurniturePolicy
+    from mopa_rl.envs.minihab.demonstrators.arm import ARM_REST, Frame
+    from mopa_rl.envs.minihab.demonstrators.furniture import FurniturePolicy
     from mopa_rl.envs.minihab.furniture import FRIDGE
 
     ik = FurniturePolicy().arm.ik

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .experts_arm import Frame
-from .objects import ObjectSet
+from ..objects import ObjectSet
+from .arm import Frame
 
 __all__ = ["Snapshot", "snapshot"]
 
