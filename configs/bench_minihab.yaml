@@ -1,4 +1,4 @@
-# scripts/bench/minihab.py: MiniHAB expert success and demo throughput.
+# scripts/bench/minihab.py: MiniHAB demonstrator success and demo throughput.
 defaults:
   - bench_minihab_schema
   - _self_

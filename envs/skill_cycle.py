@@ -28,8 +28,8 @@ class SkillCycleEnv(EnvBase):
 
     Args:
         envs: built envs (e.g. :class:`~mopa_rl.envs.ManiSkillEnv`, or ``TransformedEnv`` over one
-            with the expert labeller) with identical specs, batch size and device. The cycle env
-            owns them: :meth:`close` closes them all.
+            with the demonstrator labeller) with identical specs, batch size and device. The cycle
+            env owns them: :meth:`close` closes them all.
 
     Steps go to the current env's ``_step`` (its transforms included). A partial reset (a
     ``"_reset"`` mask with some entries false, batched GPU envs) continues the current skill: only

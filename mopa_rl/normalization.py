@@ -10,8 +10,8 @@ Two modes, as in the flow-matching VLA literature:
 Dimensions with (near) zero spread, e.g. a state entry that is always 0 in a task, pass through
 unchanged apart from the shift, so that normalizing never divides by zero. ``min_scale`` floors the
 scale of dimensions the data barely moves: Fetch's wrist roll has an action std of 0.0014 in
-top-down MiniHAB demos, so the expert's corrections on states off the demos (DAgger labels, 0.17
-std) would become normalized targets of about 100 that swamp every other dimension's loss, and a
+top-down MiniHAB demos, so the demonstrator's corrections on states off the demos (DAgger labels,
+0.17 std) would become normalized targets of about 100 that swamp every other dimension's loss, and a
 learner's state a little off the demos would become an input far outside what the model saw.
 """
 

@@ -8,9 +8,9 @@
     python scripts/dagger.py ... out=DAGGER_DIR        # again: resumes after the last finished iteration
     python scripts/evaluate.py checkpoint=DAGGER_DIR/best out=EVAL_DIR   # the best iteration
 
-Each iteration rolls out the mixture policy (expert with probability beta_k) in TorchRL collector
-workers (``workers``, default one per CPU core, each cycling through its share of the skills),
-appends the visited states with the expert's labels to the memory-mapped buffer, trains
+Each iteration rolls out the mixture policy (the demonstrator with probability beta_k) in TorchRL
+collector workers (``workers``, default one per CPU core, each cycling through its share of the skills),
+appends the visited states with the demonstrator's labels to the memory-mapped buffer, trains
 ``train_steps`` steps and evaluates on the same held-out seeds. The best iteration (suite mean
 success, ties by mean return) is kept as DAGGER_DIR/best; ``patience=P`` stops after P iterations
 without a new best. Writes DAGGER_DIR/iter_<k>/ (results.json like scripts/evaluate.py,

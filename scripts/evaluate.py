@@ -1,8 +1,8 @@
-"""Evaluate a checkpoint (or the privileged experts) with the paper's protocol.
+"""Evaluate a checkpoint (or the privileged demonstrators) with the paper's protocol.
 
     python scripts/evaluate.py checkpoint=RUN_DIR suite=MiniHAB-SetTable runs=3 episodes=100 out=EVAL_DIR
-    python scripts/evaluate.py policy=expert suite=MiniHAB-SetTable runs=1 episodes=20 out=EVAL_DIR
-    python scripts/evaluate.py checkpoint=RUN_DIR with_expert=true videos=2 workers=2 out=EVAL_DIR
+    python scripts/evaluate.py policy=demonstrator suite=MiniHAB-SetTable runs=1 episodes=20 out=EVAL_DIR
+    python scripts/evaluate.py checkpoint=RUN_DIR with_demonstrator=true videos=2 workers=2 out=EVAL_DIR
 
 For each skill: ``runs`` runs of ``episodes`` held-out episodes (seeds from mopa_rl.splits, disjoint
 from the demo seeds), at most ``max_steps`` steps, chunk execution (2 of 4 actions, then replan).
@@ -22,6 +22,7 @@ from omegaconf import MISSING, OmegaConf
 from tqdm.auto import tqdm
 
 from mopa_rl.checkpoints import CHECKPOINTS, POLICY_CONFIG, resolve
+from mopa_rl.deprecation import rename_field, renamed
 from mopa_rl.eval.protocol import evaluate_suite, suite_skills
 from mopa_rl.eval.report import markdown_table, write_report
 from mopa_rl.eval.runner import PolicySpec
@@ -33,7 +34,7 @@ class EvaluateConfig:
     checkpoint: str | None = None
     """A run directory (its checkpoints/last is used) or a checkpoint directory."""
     policy: str = "checkpoint"
-    """checkpoint | expert."""
+    """checkpoint | demonstrator."""
     suite: str = "MiniHAB-SetTable"
     runs: int = 3
     episodes: int = 100
@@ -48,14 +49,19 @@ class EvaluateConfig:
     """Scale of the flow's starting noise (1: sample the policy; 0: its deterministic mean flow)."""
     n_exec: int | None = None
     """Actions executed per chunk (null: the policy's, 2 of 4)."""
-    with_expert: bool = False
-    """Also evaluate the privileged experts on the same seeds (upper reference row)."""
-    expert_dims: list[int] = field(default_factory=list)
-    """Diagnostic hybrid: the expert supplies these whole-body action dims every step (Fetch:
+    with_demonstrator: bool = False
+    """Also evaluate the privileged demonstrators on the same seeds (upper reference row)."""
+    demonstrator_dims: list[int] = field(default_factory=list)
+    """Diagnostic hybrid: the demonstrator supplies these whole-body action dims every step (Fetch:
     0-6 arm, 7 gripper, 8 torso, 9-10 base), the checkpoint the rest."""
-    expert_prob: float = 0.0
-    """Diagnostic hybrid: the expert's whole action on this share of steps, at random."""
+    demonstrator_prob: float = 0.0
+    """Diagnostic hybrid: the demonstrator's whole action on this share of steps, at random."""
     out: str = MISSING
+    # Deprecated spellings of the three keys above (the demonstrators were called experts): still
+    # accepted, with a warning naming the new key; so is policy=expert.
+    with_expert: bool | None = None
+    expert_dims: list[int] | None = None
+    expert_prob: float | None = None
 
 
 ConfigStore.instance().store(name="evaluate_schema", node=EvaluateConfig)
@@ -85,9 +91,9 @@ def _run(cfg: EvaluateConfig, spec: PolicySpec, out: Path, name: str) -> Any:
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="evaluate")
 def main(dcfg: Any) -> None:
-    cfg: EvaluateConfig = OmegaConf.to_object(dcfg)
-    if cfg.policy not in ("checkpoint", "expert"):
-        raise ValueError(f"policy must be 'checkpoint' or 'expert', got {cfg.policy!r}")
+    cfg: EvaluateConfig = resolve_deprecated(OmegaConf.to_object(dcfg))
+    if cfg.policy not in ("checkpoint", "demonstrator"):
+        raise ValueError(f"policy must be 'checkpoint' or 'demonstrator', got {cfg.policy!r}")
     out = Path(cfg.out)
     specs = []
     if cfg.policy == "checkpoint":
@@ -95,29 +101,35 @@ def main(dcfg: Any) -> None:
         name = ckpt.parent.parent.name if ckpt.parent.name == CHECKPOINTS else ckpt.name
         dims = _check_assist(cfg, ckpt)
         spec = PolicySpec(
-            "checkpoint", str(ckpt), cfg.ema, cfg.n_exec, dims, cfg.expert_prob, cfg.noise_scale
+            "checkpoint",
+            str(ckpt),
+            cfg.ema,
+            cfg.n_exec,
+            dims,
+            cfg.demonstrator_prob,
+            cfg.noise_scale,
         )
         label = f"{_model_label(ckpt)} ({name})"
         if cfg.noise_scale != 1.0:
             label += f", noise x{cfg.noise_scale:g}"
         if spec.assisted:
-            label += f" + expert dims {list(dims)} / p={cfg.expert_prob:g}"
+            label += f" + demonstrator dims {list(dims)} / p={cfg.demonstrator_prob:g}"
         specs.append((spec, label))
-    elif cfg.expert_dims or cfg.expert_prob:
+    elif cfg.demonstrator_dims or cfg.demonstrator_prob:
         raise ValueError(
-            "expert_dims / expert_prob make a checkpoint a hybrid: use policy=checkpoint"
+            "demonstrator_dims / demonstrator_prob make a checkpoint a hybrid: use policy=checkpoint"
         )
-    if cfg.policy == "expert" or cfg.with_expert:
-        specs.append((PolicySpec("expert"), "expert"))
+    if cfg.policy == "demonstrator" or cfg.with_demonstrator:
+        specs.append((PolicySpec("demonstrator"), "demonstrator"))
     reports = []
     for i, (spec, name) in enumerate(specs):
-        sub = out if i == 0 else out / "expert"
+        sub = out if i == 0 else out / "demonstrator"
         report, _ = _run(cfg, spec, sub, name)
         reports.append(report)
     if len(reports) > 1:
         # One table with a row per policy; the first is the primary result at the top level, and
-        # the top-level episodes.jsonl is the primary's alone (expert/episodes.jsonl the
-        # expert's), so scripts/compare.py can pair either with another evaluation.
+        # the top-level episodes.jsonl is the primary's alone (demonstrator/episodes.jsonl the
+        # demonstrator's), so scripts/compare.py can pair either with another evaluation.
         protocol = {"runs": cfg.runs, "episodes": cfg.episodes, "max_steps": cfg.max_steps}
         write_report(out, reports, _episodes(out), {"protocol": protocol})
     table = markdown_table(reports)
@@ -128,6 +140,16 @@ def main(dcfg: Any) -> None:
     )
 
 
+def resolve_deprecated(cfg: EvaluateConfig) -> EvaluateConfig:
+    """Move the deprecated ``expert`` spellings to their ``demonstrator`` keys (with a warning)."""
+    for old in ("with_expert", "expert_dims", "expert_prob"):
+        rename_field(cfg, old, old.replace("expert", "demonstrator"))
+    if cfg.policy == "expert":
+        renamed("policy=expert", "policy=demonstrator", stacklevel=2)
+        cfg.policy = "demonstrator"
+    return cfg
+
+
 def _model_label(ckpt: Path) -> str:
     """``MoPA`` or ``state-MLP``, from the checkpoint's config (older ones are MoPA's)."""
     arch = read_policy_config(ckpt)[0].architecture
@@ -135,19 +157,19 @@ def _model_label(ckpt: Path) -> str:
 
 
 def _check_assist(cfg: EvaluateConfig, ckpt: Path) -> tuple[int, ...]:
-    """``expert_dims`` as a tuple, checked against the checkpoint's action size."""
-    if not 0.0 <= cfg.expert_prob <= 1.0:
-        raise ValueError(f"expert_prob must be in [0, 1], got {cfg.expert_prob}")
-    if not cfg.expert_dims:
+    """``demonstrator_dims`` as a tuple, checked against the checkpoint's action size."""
+    if not 0.0 <= cfg.demonstrator_prob <= 1.0:
+        raise ValueError(f"demonstrator_prob must be in [0, 1], got {cfg.demonstrator_prob}")
+    if not cfg.demonstrator_dims:
         return ()
     size = read_policy_config(ckpt)[1].action_dim
-    bad = [d for d in cfg.expert_dims if d < 0 or (size is not None and d >= size)]
-    if bad or len(set(cfg.expert_dims)) != len(cfg.expert_dims):
+    bad = [d for d in cfg.demonstrator_dims if d < 0 or (size is not None and d >= size)]
+    if bad or len(set(cfg.demonstrator_dims)) != len(cfg.demonstrator_dims):
         raise ValueError(
-            f"expert_dims={list(cfg.expert_dims)}: need distinct indices in 0..{(size or 1) - 1} "
+            f"demonstrator_dims={list(cfg.demonstrator_dims)}: need distinct indices in 0..{(size or 1) - 1} "
             f"of the whole-body action ({ckpt / POLICY_CONFIG})"
         )
-    return tuple(cfg.expert_dims)
+    return tuple(cfg.demonstrator_dims)
 
 
 def _episodes(out: Path) -> list[Any]:

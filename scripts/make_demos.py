@@ -1,4 +1,5 @@
-"""Generate MiniHAB demonstrations with the privileged experts, in the MS-HAB trajectory format.
+"""Generate MiniHAB demonstrations with the privileged scripted demonstrators, in the MS-HAB
+trajectory format.
 
     python scripts/make_demos.py suite=MiniHAB-SetTable episodes_per_skill=N seed=S out=DIR workers=W
     python scripts/make_demos.py skill=MiniHAB-PickApple-v0 episodes_per_skill=10 out=DIR

@@ -1,7 +1,7 @@
 """The main job on the embedded default (what ``make quickstart`` runs), on a CPU in minutes:
 
-1. MiniHAB demonstrations from the privileged experts (``scripts/make_demos.py``; by default the
-   drawer skills of SetTable),
+1. MiniHAB demonstrations from the privileged scripted demonstrators (``scripts/make_demos.py``; by
+   default the drawer skills of SetTable),
 2. tiny MoPA imitation training on CPU (``scripts/train.py experiment=quickstart``),
 3. evaluation with the paper's protocol, scaled down (``scripts/evaluate.py``),
 
@@ -39,12 +39,13 @@ class QuickstartConfig:
     id, e.g. MiniHAB-SetTable (all seven skills: the loop runs, but minutes of training are far
     from enough for Pick and Place; docs/results.md)."""
     demos_per_skill: int = 20
-    """Successful expert episodes per skill (2 skills: 4.6 minutes measured on shared cores)."""
+    """Successful demonstrator episodes per skill (2 skills: 4.6 minutes measured on shared
+    cores)."""
     train_steps: int = 4000
     """Optimizer steps of the tiny model (batch 32, experiment=quickstart)."""
     eval_runs: int = 1
     eval_episodes: int = 10
-    """Held-out episodes per skill and run (the experts play the same seeds)."""
+    """Held-out episodes per skill and run (the demonstrators play the same seeds)."""
     max_steps: int = 200
     """Evaluation episode horizon (MS-HAB's 200 control steps)."""
     videos: int = 1
@@ -81,7 +82,7 @@ def main(dcfg: Any) -> None:
     demos, run, evals = out / "demos", out / "run", out / "eval"
     times: dict[str, float] = {}
     times["demos"] = _stage(
-        f"1/3 expert demonstrations: {cfg.demos_per_skill} per skill of {cfg.suite}",
+        f"1/3 demonstrations: {cfg.demos_per_skill} per skill of {cfg.suite}",
         [
             "scripts/make_demos.py",
             f"suite={cfg.suite}",
@@ -112,7 +113,7 @@ def main(dcfg: Any) -> None:
         )
     times["eval"] = _stage(
         f"3/3 evaluation: {cfg.eval_runs} run(s) x {cfg.eval_episodes} held-out episodes per skill, "
-        "the trained policy and the experts on the same seeds",
+        "the trained policy and the demonstrators on the same seeds",
         [
             "scripts/evaluate.py",
             f"checkpoint={run}",
@@ -122,14 +123,16 @@ def main(dcfg: Any) -> None:
             f"workers={cfg.workers}",
             f"max_steps={cfg.max_steps}",
             f"videos={cfg.videos}",
-            "with_expert=true",
+            "with_demonstrator=true",
             f"out={evals}",
         ],
     )
     print("\n[quickstart] done in " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in times.items()))
     print(f"[quickstart] success table: {evals / 'results.md'}")
     print((evals / "results.md").read_text())
-    print(f"[quickstart] bar chart (trained policy beside the experts): {evals / 'success.png'}")
+    print(
+        f"[quickstart] bar chart (trained policy beside the demonstrators): {evals / 'success.png'}"
+    )
     print(f"[quickstart] where episodes fail: {evals / 'breakdown.png'}")
     print(f"[quickstart] training-loss curve: {run / 'loss.png'}")
     print(f"[quickstart] videos (head | hand | third person): {evals / 'videos'}")

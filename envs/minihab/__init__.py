@@ -4,12 +4,12 @@ Importing this package registers the skill env ids with ManiSkill (``MiniHAB-Pic
 ``MiniHAB-PickBowl-v0``, ``MiniHAB-PlaceApple-v0``, ``MiniHAB-PlaceBowl-v0``,
 ``MiniHAB-OpenFridge-v0``, ``MiniHAB-OpenDrawer-v0``, ``MiniHAB-CloseDrawer-v0``); ``SUITES``
 lists them per suite. Build one with :func:`mopa_rl.envs.make_env` and label any of its states with
-:func:`make_expert` (or, inside worker processes, the :class:`ExpertLabel` transform).
+:func:`make_demonstrator` (or, inside worker processes, the :class:`DemonstratorLabel` transform).
 """
 
 from .suites import MAX_EPISODE_STEPS, SKILLS, SUITES, SkillSpec, suite_skills  # isort: skip
-from .demonstrator_label import EXPERT_ACTION_KEY, ExpertLabel
-from .demonstrators import MiniHABExpert, make_expert
+from .demonstrator_label import DEMONSTRATOR_ACTION_KEY, DemonstratorLabel
+from .demonstrators import MiniHABDemonstrator, make_demonstrator
 from .env import MiniHABEnv
 from .skills import (
     SKILL_ENVS,
@@ -23,15 +23,15 @@ from .skills import (
 )
 
 __all__ = [
-    "EXPERT_ACTION_KEY",
+    "DEMONSTRATOR_ACTION_KEY",
     "MAX_EPISODE_STEPS",
     "SKILLS",
     "SKILL_ENVS",
     "SUITES",
     "CloseDrawerEnv",
-    "ExpertLabel",
+    "DemonstratorLabel",
+    "MiniHABDemonstrator",
     "MiniHABEnv",
-    "MiniHABExpert",
     "OpenDrawerEnv",
     "OpenFridgeEnv",
     "PickAppleEnv",
@@ -39,6 +39,6 @@ __all__ = [
     "PlaceAppleEnv",
     "PlaceBowlEnv",
     "SkillSpec",
-    "make_expert",
+    "make_demonstrator",
     "suite_skills",
 ]

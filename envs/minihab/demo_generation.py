@@ -1,4 +1,5 @@
-"""Generate MiniHAB demonstrations with the privileged experts, in worker processes, resumably.
+"""Generate MiniHAB demonstrations with the privileged scripted demonstrators, in worker processes,
+resumably.
 
 Per skill, seeds ``seed, seed + 1, ...`` (offsets into :data:`mopa_rl.splits.DEMO_SEEDS`) are tried
 in order until ``episodes_per_skill`` episodes are kept: the successful ones, plus (DART noise with
@@ -67,14 +68,14 @@ def _init_worker(
 
 
 def _worker_episode(skill: str, seed: int) -> EpisodeRecord:
-    from .demonstrators import make_expert
+    from .demonstrators import make_demonstrator
 
     if _WORKER.get("skill") != skill:  # one env per worker: close the previous skill's
         if _WORKER.get("env") is not None:
             _WORKER["env"].close()
         env = make_recording_env(skill, *_WORKER["settings"])
-        _WORKER.update(skill=skill, env=env, expert=make_expert(env))
-    return record_episode(_WORKER["env"], _WORKER["expert"], seed, _WORKER["noise"])
+        _WORKER.update(skill=skill, env=env, demonstrator=make_demonstrator(env))
+    return record_episode(_WORKER["env"], _WORKER["demonstrator"], seed, _WORKER["noise"])
 
 
 class _Runner:
@@ -237,7 +238,7 @@ def _collect(
                     **record.writer_kwargs,
                     episode_seed=record.seed,
                     instruction=SKILLS[state.skill].instruction,
-                    expert="MiniHABExpert",
+                    demonstrator="MiniHABDemonstrator",
                     noisy=record.noisy,
                 )
                 (state.successful if record.success else state.kept_failed).append(record.seed)

@@ -1,11 +1,12 @@
-"""A TorchRL transform that labels every state a MiniHAB env returns with the expert's action.
+"""A TorchRL transform that labels every state a MiniHAB env returns with the demonstrator's
+action.
 
-DAgger rolls out another policy and stores, for each visited state, what the expert would have
-done. With envs in worker processes (``ParallelEnv``, collectors) the expert must run next to the
-simulator; appending :class:`ExpertLabel` to the env does that::
+DAgger rolls out another policy and stores, for each visited state, what the demonstrator would
+have done. With envs in worker processes (``ParallelEnv``, collectors) the demonstrator must run
+next to the simulator; appending :class:`DemonstratorLabel` to the env does that::
 
-    env = TransformedEnv(make_env("MiniHAB-PickApple-v0", obs_mode="rgb"), ExpertLabel())
-    td = env.reset()                 # td["expert_action"]: the label of the first state
+    env = TransformedEnv(make_env("MiniHAB-PickApple-v0", obs_mode="rgb"), DemonstratorLabel())
+    td = env.reset()                 # td["demonstrator_action"]: the label of the first state
     td = env.step(td.set("action", policy(td)))["next"]   # ... and of every next state
 """
 
@@ -16,31 +17,32 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 
-from .demonstrators import MiniHABExpert
+from .demonstrators import MiniHABDemonstrator
 
-__all__ = ["EXPERT_ACTION_KEY", "ExpertLabel"]
+__all__ = ["DEMONSTRATOR_ACTION_KEY", "DemonstratorLabel"]
 
-#: Where :class:`ExpertLabel` writes the expert's whole-body action ``float32 (B, 11)``.
-EXPERT_ACTION_KEY: NestedKey = "expert_action"
+#: Where :class:`DemonstratorLabel` writes the demonstrator's whole-body action ``float32 (B, 11)``.
+DEMONSTRATOR_ACTION_KEY: NestedKey = "demonstrator_action"
 
 
-class ExpertLabel(Transform):
-    """Writes :class:`~.experts.MiniHABExpert`'s action for each reset and step result.
+class DemonstratorLabel(Transform):
+    """Writes :class:`~.demonstrators.MiniHABDemonstrator`'s action for each reset and step result.
 
     Args:
-        out_key: where the label goes (default ``"expert_action"``).
-        coach: label with the coaching expert (see :class:`~.experts_skills.SkillPolicy`).
+        out_key: where the label goes (default ``"demonstrator_action"``).
+        coach: label with the coaching demonstrator (see
+            :class:`~.demonstrators.skills.SkillPolicy`).
     """
 
-    def __init__(self, out_key: NestedKey = EXPERT_ACTION_KEY, coach: bool = False) -> None:
+    def __init__(self, out_key: NestedKey = DEMONSTRATOR_ACTION_KEY, coach: bool = False) -> None:
         super().__init__(in_keys=[], out_keys=[out_key])
         self.coach = coach
-        self._expert: MiniHABExpert | None = None
+        self._demonstrator: MiniHABDemonstrator | None = None
 
     def _label(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self._expert is None:
-            self._expert = MiniHABExpert(self.parent.base_env, coach=self.coach)
-        return tensordict.set(self.out_keys[0], self._expert.actions())
+        if self._demonstrator is None:
+            self._demonstrator = MiniHABDemonstrator(self.parent.base_env, coach=self.coach)
+        return tensordict.set(self.out_keys[0], self._demonstrator.actions())
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         return self._label(next_tensordict)

@@ -1,7 +1,8 @@
 """Per-episode layout of MiniHAB: where the objects stand and where the robot starts.
 
 :func:`sample_layout` is a pure function of a numpy generator (seeded from the episode seed by
-the env), so ``reset(seed=s)`` rebuilds exactly the same episode. Guarantees it gives the experts:
+the env), so ``reset(seed=s)`` rebuilds exactly the same episode. Guarantees it gives the
+demonstrators:
 
 - the target (Pick: the object on the counter; Place: the goal on the dining table) lies
   ``TARGET_DEPTH`` in from an accessible edge, where the arm reaches it from the stand pose;

@@ -1,4 +1,5 @@
-"""Roll out the MiniHAB experts on given seeds and count successes (benchmark, tests, reference rows)."""
+"""Roll out the MiniHAB demonstrators on given seeds and count successes (benchmark, tests,
+reference rows)."""
 
 from __future__ import annotations
 
@@ -7,14 +8,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from ..factory import make_env
-from .demonstrators import make_expert
+from .demonstrators import make_demonstrator
 
-__all__ = ["ExpertStats", "run_expert"]
+__all__ = ["DemonstratorStats", "run_demonstrator"]
 
 
 @dataclass
-class ExpertStats:
-    """Outcome of expert episodes on one skill."""
+class DemonstratorStats:
+    """Outcome of demonstrator episodes on one skill."""
 
     env_id: str
     seeds: list[int]
@@ -42,10 +43,12 @@ class ExpertStats:
         }
 
 
-def run_expert(env_id: str, seeds: Sequence[int], obs_mode: str = "state") -> ExpertStats:
-    """One expert episode per seed (``reset(seed=s)``, at most the task's 200 steps)."""
+def run_demonstrator(
+    env_id: str, seeds: Sequence[int], obs_mode: str = "state"
+) -> DemonstratorStats:
+    """One demonstrator episode per seed (``reset(seed=s)``, at most the task's 200 steps)."""
     env = make_env(env_id, obs_mode=obs_mode, sim_backend="cpu")
-    expert = make_expert(env)
+    demonstrator = make_demonstrator(env)
     successes, steps, failed = [], [], []
     t0 = time.perf_counter()
     try:
@@ -53,7 +56,7 @@ def run_expert(env_id: str, seeds: Sequence[int], obs_mode: str = "state") -> Ex
             td = env.reset(seed=int(seed))
             n = 0
             while True:
-                td = env.step(expert(td))["next"]
+                td = env.step(demonstrator(td))["next"]
                 n += 1
                 if bool(td["done"][0, 0]):
                     break
@@ -64,6 +67,6 @@ def run_expert(env_id: str, seeds: Sequence[int], obs_mode: str = "state") -> Ex
                 failed.append(int(seed))
     finally:
         env.close()
-    return ExpertStats(
+    return DemonstratorStats(
         env_id, [int(s) for s in seeds], successes, steps, time.perf_counter() - t0, failed
     )

@@ -1,7 +1,7 @@
 """The articulated furniture of MiniHAB as data: the counter's drawer and the fridge door.
 
 Plain numpy (no simulator): :mod:`.scene_furniture` builds the articulations from these specs,
-:mod:`.episode` samples start poses around them and the experts plan with the same numbers.
+:mod:`.episode` samples start poses around them and the demonstrators plan with the same numbers.
 
 Both joints are 0 when closed and open toward the room (-y). Each link frame coincides with the
 world frame when closed, so a point ``p`` given here in world coordinates of the closed piece sits,
@@ -56,7 +56,7 @@ class HandleSpec:
 
 @dataclass(frozen=True)
 class Grip:
-    """How the experts hold a handle (see :mod:`.experts_furniture`).
+    """How the demonstrators hold a handle (see :mod:`.demonstrators.furniture`).
 
     Attributes:
         reach: horizontal distance from the shoulder pan axis to the grasp point.
@@ -155,7 +155,7 @@ class DoorSpec:
         z: bottom and top of the door.
         range: joint range ``[0, range]`` radians.
         handle_offset: distance from the hinge axis to the handle bar (along the door).
-        handle_z: height of the upright bar's centre, where the experts hold it.
+        handle_z: height of the upright bar's centre, where the demonstrators hold it.
     """
 
     hinge: tuple[float, float] = (FRIDGE_SLOT.rect()[1], FRIDGE_SLOT.rect()[2])

@@ -1,7 +1,7 @@
 """The MiniHAB kitchen as data: room, fixtures, and where things and the robot may go.
 
 Everything here is plain numpy (no simulator), so the scene builder, the episode sampler and the
-experts share one description of the room. World frame: z up, metres, yaw about +z.
+demonstrators share one description of the room. World frame: z up, metres, yaw about +z.
 
 Layout (top view, +y north)::
 

@@ -1,4 +1,4 @@
-"""Record one expert episode of a MiniHAB env in the MS-HAB / ManiSkill trajectory layout.
+"""Record one demonstrator episode of a MiniHAB env in the MS-HAB / ManiSkill trajectory layout.
 
 :func:`record_episode` returns the arguments of
 :meth:`mopa_rl.data.MSHABTrajectoryWriter.add_episode`: ``obs`` with ``T + 1`` frames of
@@ -123,12 +123,14 @@ def _stack(frames: list[Any]) -> Any:
 
 
 def record_episode(
-    env: ManiSkillEnv, expert: Any, seed: int, noise: DemoNoise | None = None
+    env: ManiSkillEnv, demonstrator: Any, seed: int, noise: DemoNoise | None = None
 ) -> EpisodeRecord:
-    """Run ``expert`` in ``env`` (one sub-env) from ``reset(seed=seed)`` until the episode ends.
+    """Run ``demonstrator`` in ``env`` (one sub-env) from ``reset(seed=seed)`` until the episode
+    ends.
 
-    With ``noise`` (and an episode its schedule noises), each executed action is the expert's
-    plus noise; the recorded label is the expert's own action for the state it was in.
+    With ``noise`` (and an episode its schedule noises), each executed action is the
+    demonstrator's plus noise; the recorded label is the demonstrator's own action for the state it
+    was in.
     """
     if env.num_envs != 1:
         raise ValueError(f"record_episode records one env, got num_envs={env.num_envs}")
@@ -138,7 +140,7 @@ def record_episode(
     flags: dict[str, list[bool]] = {k: [] for k in _FLAGS}
     native = env.embodiment.to_robot_action
     while True:
-        td = expert(td)
+        td = demonstrator(td)
         label = td["action"].clamp(-1, 1)
         actions.append(_numpy(native(label)[0]))
         if stream is not None:

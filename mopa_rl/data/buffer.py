@@ -217,8 +217,8 @@ class DemoReplayBuffer(TensorDictReplayBuffer):
         """Add one episode of ``T`` steps; returns its ``episode_id``. Needs ``append_dir``.
 
         ``td`` holds ``("observation", "image", <cam>)`` ``uint8 (T, 3, H, W)``,
-        ``("observation", "state")`` ``(T, 42)`` and ``"action"`` ``(T, 11)`` (e.g. expert labels of
-        visited states), optionally ``terminated``/``truncated``/``success``/``fail`` ``bool (T,)``.
+        ``("observation", "state")`` ``(T, 42)`` and ``"action"`` ``(T, 11)`` (e.g. demonstrator
+        labels of visited states), optionally ``terminated``/``truncated``/``success``/``fail`` ``bool (T,)``.
         Normalization statistics stay those of the converted demos.
         """
         if self._append_store is None:

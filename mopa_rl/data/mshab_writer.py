@@ -268,7 +268,7 @@ class MSHABTrajectoryWriter:
             step_data: further per-step datasets of the trajectory group, ``(T, ...)`` each (e.g.
                 ``executed_actions`` of noise-injected demos); readers that do not know them
                 ignore them, as ManiSkill's do.
-            extra: further json fields of the episode record (e.g. expert name, task indices).
+            extra: further json fields of the episode record (e.g. demonstrator name, task indices).
         """
         actions = np.asarray(actions, dtype=np.float32)
         if actions.ndim != 2 or actions.shape[0] < 1:

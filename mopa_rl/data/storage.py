@@ -2,8 +2,8 @@
 
 The converted demonstrations are one shard (a :class:`~torchrl.data.LazyMemmapStorage` reopened
 zero-copy from the cache; never written again, since other runs may share it). Episodes appended
-later (DAgger's visited states with expert labels) go to further shards that live in a folder of
-the caller's choosing: the shared cache is never modified, appending never copies the images
+later (DAgger's visited states with demonstrator labels) go to further shards that live in a
+folder of the caller's choosing: the shared cache is never modified, appending never copies the images
 already stored, and a full shard is followed by a new one (the growth strategy).
 """
 

@@ -1,8 +1,8 @@
 """The paper's evaluation protocol over a suite: R runs x E held-out episodes per skill.
 
-``evaluate_suite`` runs a checkpoint (or the privileged experts) in worker processes and writes the
-report; ``evaluate_module`` evaluates a policy object in this process (periodic evaluation during
-training). Seeds come from :func:`mopa_rl.splits.eval_seeds` and are recorded per episode in
+``evaluate_suite`` runs a checkpoint (or the privileged demonstrators) in worker processes and
+writes the report; ``evaluate_module`` evaluates a policy object in this process (periodic
+evaluation during training). Seeds come from :func:`mopa_rl.splits.eval_seeds` and are recorded per episode in
 ``episodes.jsonl``.
 """
 
@@ -70,7 +70,9 @@ def evaluate_suite(
         video_dir=out / "videos",
         on_result=on_result,
     )
-    label = name or ("expert" if policy.kind == "expert" else Path(policy.path or "policy").name)
+    label = name or (
+        "demonstrator" if policy.kind == "demonstrator" else Path(policy.path or "policy").name
+    )
     report = summarize(label, results, skills)
     protocol = {
         "runs": runs,

@@ -99,7 +99,7 @@ def summarize(
     """Per-skill mean/std of success over runs and the suite macro-average.
 
     Args:
-        name: row label (a checkpoint name, ``"expert"``, ...).
+        name: row label (a checkpoint name, ``"demonstrator"``, ...).
         results: every evaluated episode.
         skills: column order (default: order of first appearance); a listed skill without
             results is an error, so a silently missing skill cannot inflate the mean.
@@ -188,7 +188,7 @@ def breakdown_table(reports: Sequence[SuiteReport]) -> str:
 
 def plot_breakdown(reports: Sequence[SuiteReport], path: Path) -> Path:
     """One panel per skill: each check's share of episodes true at some step (light) and at the
-    end (dark), one bar pair per row (policy, expert)."""
+    end (dark), one bar pair per row (policy, demonstrator)."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -9,7 +9,7 @@ evaluation is reproducible end to end.
 
 Episodes are spread over worker processes (one CPU simulation each); each worker loads the policy
 once from the checkpoint directory. The cameras are rendered only where something reads them: a
-policy that reads no image (the state-only baseline) and the privileged experts run in state
+policy that reads no image (the state-only baseline) and the privileged demonstrators run in state
 mode unless the episode is filmed, and a camera policy's env renders only the observations the
 chunk executor replans from (``render_on_demand``; filmed episodes render every step).
 
@@ -35,6 +35,7 @@ from torchrl.envs.utils import step_mdp
 
 from mopa_rl import keys
 from mopa_rl.checkpoints import load_trained_policy
+from mopa_rl.deprecation import renamed
 from mopa_rl.media import save_video, side_by_side
 from mopa_rl.models import make_chunk_executor
 
@@ -54,25 +55,31 @@ class EpisodeSpec:
 
 @dataclass(frozen=True)
 class PolicySpec:
-    """What a worker should act with: ``kind`` is ``"checkpoint"`` (``path``) or ``"expert"``.
+    """What a worker should act with: ``kind`` is ``"checkpoint"`` (``path``) or ``"demonstrator"``.
 
-    ``expert_dims`` / ``expert_prob`` make a checkpoint a diagnostic hybrid: the expert's values
-    on those whole-body action dims every step, and the expert's whole action with probability
-    ``expert_prob`` per step (seeded per episode). They show which part of the action the learner
-    gets wrong; a hybrid row is not the policy's score.
+    ``demonstrator_dims`` / ``demonstrator_prob`` make a checkpoint a diagnostic hybrid: the
+    demonstrator's values on those whole-body action dims every step, and the demonstrator's whole
+    action with probability ``demonstrator_prob`` per step (seeded per episode). They show which
+    part of the action the learner gets wrong; a hybrid row is not the policy's score.
+    ``kind="expert"``, the demonstrator's old name, still works (with a warning).
     """
 
     kind: str
     path: str | None = None
     ema: bool = True
     n_exec: int | None = None
-    expert_dims: tuple[int, ...] = ()
-    expert_prob: float = 0.0
+    demonstrator_dims: tuple[int, ...] = ()
+    demonstrator_prob: float = 0.0
     noise_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind == "expert":  # the demonstrator's old name
+            renamed('PolicySpec("expert")', 'PolicySpec("demonstrator")')
+            object.__setattr__(self, "kind", "demonstrator")
 
     @property
     def assisted(self) -> bool:
-        return bool(self.expert_dims) or self.expert_prob > 0
+        return bool(self.demonstrator_dims) or self.demonstrator_prob > 0
 
 
 # -- acting -----------------------------------------------------------------------------------
@@ -87,16 +94,16 @@ def _load_actor(spec: PolicySpec, device: str) -> Any:
 def _actor_for(
     env: Any, policy: Any, n_exec: int | None, assist: PolicySpec | None = None
 ) -> tuple[Callable[[Any], Any], Callable[[int], None]]:
-    """(act(td) -> td with "action", start_episode(seed)) for the policy or the env's expert
-    (or, with ``assist``, the policy/expert hybrid it describes)."""
-    from mopa_rl.envs import make_expert  # the simulator: imported only where envs are built
+    """(act(td) -> td with "action", start_episode(seed)) for the policy or the env's demonstrator
+    (or, with ``assist``, the policy/demonstrator hybrid it describes)."""
+    from mopa_rl.envs import make_demonstrator  # the simulator: imported only where envs are built
 
     if policy is None:
-        expert = make_expert(env)
-        return expert, lambda seed: None
+        demonstrator = make_demonstrator(env)
+        return demonstrator, lambda seed: None
     executor = make_chunk_executor(policy, n_exec)
     if assist is not None and assist.assisted:
-        return _assisted(executor, make_expert(env), policy, assist)
+        return _assisted(executor, make_demonstrator(env), policy, assist)
 
     def start(seed: int) -> None:
         policy.set_seed(seed)
@@ -105,20 +112,26 @@ def _actor_for(
 
 
 def _assisted(
-    executor: Callable[[Any], Any], expert: Callable[[Any], Any], policy: Any, spec: PolicySpec
+    executor: Callable[[Any], Any],
+    demonstrator: Callable[[Any], Any],
+    policy: Any,
+    spec: PolicySpec,
 ) -> tuple[Callable[[Any], Any], Callable[[int], None]]:
     """The hybrid of :class:`PolicySpec`: the learner plans every step as usual (its chunk
-    bookkeeping is unchanged), then the expert's values replace the chosen dims."""
-    dims = list(spec.expert_dims)
+    bookkeeping is unchanged), then the demonstrator's values replace the chosen dims."""
+    dims = list(spec.demonstrator_dims)
     coin = torch.Generator()
 
     def act(td: Any) -> Any:
-        label = expert(td.clone())[keys.ACTION_KEY]
+        label = demonstrator(td.clone())[keys.ACTION_KEY]
         td = executor(td)
         action = td[keys.ACTION_KEY].clone()
         if dims:
             action[..., dims] = label[..., dims].to(action.dtype)
-        if spec.expert_prob > 0 and float(torch.rand((), generator=coin)) < spec.expert_prob:
+        if (
+            spec.demonstrator_prob > 0
+            and float(torch.rand((), generator=coin)) < spec.demonstrator_prob
+        ):
             action = label.to(action.dtype).clone()
         return td.set(keys.ACTION_KEY, action)
 
@@ -140,8 +153,9 @@ def run_episodes(
     assist: PolicySpec | None = None,
     render_on_demand: bool = True,
 ) -> list[EpisodeResult]:
-    """Run ``episodes`` in this process with ``policy`` (a MoPA policy, or ``None`` = the expert;
-    ``assist``: a :class:`PolicySpec` whose ``expert_dims`` / ``expert_prob`` make it a hybrid).
+    """Run ``episodes`` in this process with ``policy`` (a MoPA policy, or ``None`` = the
+    demonstrator; ``assist``: a :class:`PolicySpec` whose ``demonstrator_dims`` /
+    ``demonstrator_prob`` make it a hybrid).
 
     ``obs_mode`` None: ``"rgb"`` when the policy reads cameras or the episode is filmed, else
     ``"state"`` (no rendering; the simulation, and so the outcome, is the same).

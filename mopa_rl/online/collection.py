@@ -1,8 +1,8 @@
 """Rollout collection with TorchRL collectors over MiniHAB skills.
 
 A suite has ``skills x workers_per_skill`` env *slots*, each a CPU simulation of one skill wrapped
-with ``InitTracker`` (the chunk executor replans at resets) and ``ExpertLabel`` (the expert's
-action for every visited state, computed next to the simulator). They are dealt round robin to
+with ``InitTracker`` (the chunk executor replans at resets) and ``DemonstratorLabel`` (the
+demonstrator's action for every visited state, computed next to the simulator). They are dealt round robin to
 ``workers`` worker processes (default: one per usable CPU core, at most one per slot); a worker
 with several slots plays them episode by episode (:class:`~mopa_rl.envs.SkillCycleEnv`). Every
 env is built with the suite's info key set (:func:`mopa_rl.envs.minihab.info_keys.info_keys_for`),
@@ -74,9 +74,9 @@ class EnvFactory:
         )
         transforms = [InitTracker()]
         if self.label:
-            from mopa_rl.envs.minihab.demonstrator_label import ExpertLabel
+            from mopa_rl.envs.minihab.demonstrator_label import DemonstratorLabel
 
-            transforms.append(ExpertLabel(coach=self.coach))
+            transforms.append(DemonstratorLabel(coach=self.coach))
         return TransformedEnv(env, Compose(*transforms))
 
 
@@ -139,7 +139,8 @@ def make_collector(
         frames_per_batch: polling granularity of the workers (frames between hand-offs).
         ray_address: ``kind="ray"``: an existing cluster (``"auto"`` or ``"HOST:6379"``; null:
             start a local one with one CPU per worker).
-        coach: label (and, where the mixture picks the expert, act) with the coaching expert.
+        coach: label (and, where the mixture picks the demonstrator, act) with the coaching
+            demonstrator.
         workers: worker processes; the slots are dealt to them round robin and a worker with
             several plays them in turn, episode by episode. ``None``: :func:`default_workers`
             (one per usable core, at most one per slot); with ``kind="ray"`` one per slot (the

@@ -2,12 +2,12 @@
 
 Each iteration ``k = 1..K``:
 
-1. roll out the mixture policy (expert with probability ``beta_k``, the learner otherwise; the
-   learner executes 2 of 4 actions, then replans) in TorchRL collector workers, whose weights were
-   pushed from the learner with ``collector.update_policy_weights_``;
+1. roll out the mixture policy (the demonstrator with probability ``beta_k``, the learner
+   otherwise; the learner executes 2 of 4 actions, then replans) in TorchRL collector workers,
+   whose weights were pushed from the learner with ``collector.update_policy_weights_``;
 2. stage what was collected to ``OUT/iter_k/rollouts`` (atomically), then append it to the
-   memory-mapped replay buffer: every visited state with the expert's label (``labels="expert"``),
-   or the successful episodes with their own actions (``labels="self"``);
+   memory-mapped replay buffer: every visited state with the demonstrator's label
+   (``labels="demonstrator"``), or the successful episodes with their own actions (``labels="self"``);
 3. train ``train_steps`` more steps on demos + appended episodes (:func:`mopa_rl.train.loop.fit`),
    checkpoint (``OUT/train/checkpoints``);
 4. evaluate with the paper's protocol on the same held-out seeds every iteration
@@ -36,6 +36,7 @@ from omegaconf import MISSING, OmegaConf
 from tensordict import TensorDict
 
 from mopa_rl.checkpoints import CHECKPOINTS, checkpoint_meta, latest_checkpoint, resolve, run_config
+from mopa_rl.deprecation import renamed
 from mopa_rl.eval.protocol import evaluate_suite, suite_skills
 from mopa_rl.eval.runner import PolicySpec
 from mopa_rl.models import make_chunk_executor
@@ -67,16 +68,17 @@ class DaggerConfig:
     """Rollouts per skill and iteration (at least: collection stops once every skill has this
     many, and keeps what the other workers finished meanwhile)."""
     beta0: float = 1.0
-    """Expert probability of iteration 1 (Ross et al.: beta_1 = 1) ..."""
+    """The demonstrator's probability of acting in iteration 1 (Ross et al.: beta_1 = 1) ..."""
     beta_decay: float = 0.5
     """... multiplied by this each further iteration: beta_k = beta0 * decay^(k-1)."""
     coach: bool = False
-    """Label with the coaching expert: a base that stops up to 12 cm to the side of the stand
-    pose counts as standing (the exact expert backs up and re-enters, a manoeuvre the demos never
-    show). Also acts for the expert's share of the mixture."""
-    labels: str = "expert"
-    """expert (DAgger: every visited state, expert's action) | self (successful episodes, own
-    actions)."""
+    """Label with the coaching demonstrator: a base that stops up to 12 cm to the side of the
+    stand pose counts as standing (the exact demonstrator backs up and re-enters, a manoeuvre the
+    demos never show). Also acts for the demonstrator's share of the mixture."""
+    labels: str = "demonstrator"
+    """demonstrator (DAgger: every visited state, the demonstrator's action) | self (successful
+    episodes, own actions). ``expert``, the old spelling of ``demonstrator``, still works (with a
+    warning)."""
     train_steps: int = 300
     """Optimizer steps per iteration."""
     appended_fraction: float = 0.5
@@ -115,7 +117,7 @@ class DaggerConfig:
 
 
 def beta_at(cfg: DaggerConfig, k: int) -> float:
-    """The expert probability of iteration ``k`` (1-based)."""
+    """The demonstrator's probability of acting in iteration ``k`` (1-based)."""
     return float(min(1.0, max(0.0, cfg.beta0 * cfg.beta_decay ** (k - 1))))
 
 
@@ -156,8 +158,11 @@ class DaggerRun:
     """Holds the training run, the collector and the bookkeeping of one DAgger run."""
 
     def __init__(self, cfg: DaggerConfig) -> None:
-        if cfg.labels not in ("expert", "self"):
-            raise ValueError(f"labels must be 'expert' or 'self', got {cfg.labels!r}")
+        if cfg.labels == "expert":  # the demonstrators' old name
+            renamed("labels=expert", "labels=demonstrator")
+            cfg.labels = "demonstrator"
+        if cfg.labels not in ("demonstrator", "self"):
+            raise ValueError(f"labels must be 'demonstrator' or 'self', got {cfg.labels!r}")
         if cfg.iterations < 1 or cfg.episodes_per_skill < 1 or cfg.train_steps < 1:
             raise ValueError(
                 "iterations, episodes_per_skill and train_steps must be >= 1, got "
@@ -367,7 +372,7 @@ class DaggerRun:
     def _collect(
         self, k: int, run: TrainingRun, collector: Any, beta: float
     ) -> tuple[list[Any], float]:
-        """Roll out the mixture with expert probability ``beta`` until every skill has
+        """Roll out the mixture with demonstrator probability ``beta`` until every skill has
         ``episodes_per_skill`` finished episodes; returns the trajectories and the seconds."""
         assert self.batches is not None, "the collector is made before collecting"
         self._push_weights(run, collector, beta)

@@ -20,7 +20,7 @@ from tensordict import TensorDict, TensorDictBase
 from mopa_rl.keys import ACTION_KEY, STATE_KEY, image_key
 
 from .collection import Trajectory
-from .mixture import BY_EXPERT_KEY, EXPERT_ACTION_KEY
+from .mixture import BY_DEMONSTRATOR_KEY, DEMONSTRATOR_ACTION_KEY
 
 __all__ = ["StagedEpisode", "load_rollouts", "stage_rollouts", "to_buffer_episode"]
 
@@ -37,21 +37,21 @@ class StagedEpisode:
     success: bool
     length: int
     start: int
-    expert_share: float
-    """Fraction of its steps that executed the expert's action."""
+    demonstrator_share: float
+    """Fraction of its steps that executed the demonstrator's action."""
 
 
 def to_buffer_episode(traj: Trajectory, cameras: Sequence[str], labels: str) -> TensorDictBase:
     """The rows the buffer stores for ``traj`` (batch ``(T,)``).
 
-    ``labels="expert"``: each visited state with the expert's action for it (DAgger);
+    ``labels="demonstrator"``: each visited state with the demonstrator's action for it (DAgger);
     ``"self"``: with the action the rollout executed (self-imitation of successful episodes).
     Flags are the step's outcomes (``("next", flag)``), as in the MS-HAB format.
     """
-    if labels not in ("expert", "self"):
-        raise ValueError(f"labels must be 'expert' or 'self', got {labels!r}")
+    if labels not in ("demonstrator", "self"):
+        raise ValueError(f"labels must be 'demonstrator' or 'self', got {labels!r}")
     d = traj.data
-    action = d.get(EXPERT_ACTION_KEY if labels == "expert" else ACTION_KEY)
+    action = d.get(DEMONSTRATOR_ACTION_KEY if labels == "demonstrator" else ACTION_KEY)
     out = TensorDict(
         {STATE_KEY: d.get(STATE_KEY), ACTION_KEY: action.float()}, batch_size=[traj.length]
     )
@@ -69,14 +69,14 @@ def stage_rollouts(
     cameras: Sequence[str],
     labels: str,
 ) -> list[StagedEpisode]:
-    """Write the episodes to keep (all with ``labels="expert"``; the successful ones with
+    """Write the episodes to keep (all with ``labels="demonstrator"``; the successful ones with
     ``"self"``) to ``path`` atomically; returns their records."""
-    keep = [t for t in trajectories if labels == "expert" or t.success]
+    keep = [t for t in trajectories if labels == "demonstrator" or t.success]
     episodes, rows, start = [], [], 0
     for t in keep:
         rows.append(to_buffer_episode(t, cameras, labels))
-        by_expert = t.data.get(BY_EXPERT_KEY, None)
-        share = float(by_expert.float().mean()) if by_expert is not None else 0.0
+        by_demonstrator = t.data.get(BY_DEMONSTRATOR_KEY, None)
+        share = float(by_demonstrator.float().mean()) if by_demonstrator is not None else 0.0
         skill = skill_of(t.instruction, skills)
         episodes.append(
             StagedEpisode(skill, t.instruction, t.seed, t.success, t.length, start, share)
@@ -98,9 +98,18 @@ def load_rollouts(path: Path) -> tuple[TensorDictBase | None, list[StagedEpisode
     meta = path / "episodes.json"
     if not meta.is_file():
         raise FileNotFoundError(f"{path}: no staged rollouts (episodes.json missing)")
-    episodes = [StagedEpisode(**e) for e in json.loads(meta.read_text())]
+    episodes = [StagedEpisode(**_renamed_fields(e)) for e in json.loads(meta.read_text())]
     data = TensorDict.load_memmap(path / "data") if episodes else None
     return data, episodes
+
+
+def _renamed_fields(record: dict) -> dict:
+    """An ``episodes.json`` record with its older field names updated (``expert_share``, from
+    before the scripted demonstrators were renamed)."""
+    if "expert_share" in record:
+        record = {**record}
+        record["demonstrator_share"] = record.pop("expert_share")
+    return record
 
 
 def skill_of(instruction: str, skills: Sequence[str]) -> str:

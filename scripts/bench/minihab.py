@@ -1,9 +1,9 @@
-"""MiniHAB benchmark: expert success per skill (state mode) and demo throughput (RGB).
+"""MiniHAB benchmark: demonstrator success per skill (state mode) and demo throughput (RGB).
 
     python scripts/bench/minihab.py                              # 100 episodes per skill, 1 and 2 workers
     python scripts/bench/minihab.py episodes=20 demo_episodes_per_skill=1 workers=[1]
 
-(1) Each skill's expert runs ``episodes`` held-out episodes (seeds from
+(1) Each skill's demonstrator runs ``episodes`` held-out episodes (seeds from
 ``mopa_rl.splits.eval_seeds(eval_run, episodes)``). (2) ``scripts/make_demos.py``'s generator writes
 ``demo_episodes_per_skill`` successful RGB episodes of every skill of the suite with each worker
 count; throughput is successful episodes per minute of wall time, env start-up included. Prints
@@ -28,9 +28,9 @@ from omegaconf import OmegaConf
 class BenchMiniHABConfig:
     suite: str = "MiniHAB-SetTable"
     episodes: int = 100
-    """Expert episodes per skill (state mode)."""
+    """Demonstrator episodes per skill (state mode)."""
     eval_run: int = 0
-    """Evaluation run whose held-out seeds the expert episodes use."""
+    """Evaluation run whose held-out seeds the demonstrator episodes use."""
     demo_episodes_per_skill: int = 2
     """Successful RGB episodes per skill in each throughput measurement."""
     workers: list[int] = field(default_factory=lambda: [1, 2])
@@ -44,18 +44,18 @@ ConfigStore.instance().store(name="bench_minihab_schema", node=BenchMiniHABConfi
 
 def _success_table(cfg: BenchMiniHABConfig) -> tuple[str, list[dict[str, Any]]]:
     from mopa_rl.envs.minihab import suite_skills
-    from mopa_rl.envs.minihab.evaluation import run_expert
+    from mopa_rl.envs.minihab.evaluation import run_demonstrator
     from mopa_rl.splits import eval_seeds
 
     rows = []
     for skill in suite_skills(cfg.suite):
-        stats = run_expert(skill, eval_seeds(cfg.eval_run, cfg.episodes))
+        stats = run_demonstrator(skill, eval_seeds(cfg.eval_run, cfg.episodes))
         rows.append(stats.to_dict())
         print(
             f"[bench_minihab] {skill}: {stats.success_rate:.0%} ({stats.seconds:.0f} s)", flush=True
         )
     lines = [
-        "| skill | expert success | episodes | mean steps | s / episode |",
+        "| skill | demonstrator success | episodes | mean steps | s / episode |",
         "|---|---|---|---|---|",
     ]
     for r in rows:
@@ -116,7 +116,7 @@ def main(cfg: Any) -> None:
     if "success" in bench.parts:
         table, report["success"] = _success_table(bench)
         text.append(
-            f"Expert success, state mode, {bench.episodes} held-out episodes per skill:\n\n{table}"
+            f"Demonstrator success, state mode, {bench.episodes} held-out episodes per skill:\n\n{table}"
         )
     if "throughput" in bench.parts:
         table, report["throughput"] = _throughput_table(bench, out)

@@ -9,8 +9,8 @@ share of collection time spent in policy inference.
 
 (1) ``MultiSyncCollector`` (``mopa_rl.online.make_collector``) with the mixture policy at beta=0
 (the learner acts every step: 2 of 4 actions, then replan), each worker one CPU simulation of
-``skill`` with the expert labeller; frames/s after one warm-up batch. With ``suite``: one env slot
-per skill of the suite, dealt to ``workers`` worker processes (a worker with several cycles
+``skill`` with the demonstrator labeller; frames/s after one warm-up batch. With ``suite``: one env
+slot per skill of the suite, dealt to ``workers`` worker processes (a worker with several cycles
 through them episode by episode), so ``workers=[2,7]`` compares 2 cycling workers with one per
 skill. (2) Single skill only: the same policy in an in-process ``Collector``, with the learner's
 forward timed: inference share = time inside the policy / wall time. (3) ``eval_episodes > 0``:
@@ -42,7 +42,7 @@ class BenchOnlineConfig:
     obs_mode: str = "rgb"
     """rgb | state (state has no camera images for MoPA: use beta=1)."""
     beta: float = 0.0
-    """The expert's share of the mixture (1: the expert acts, MoPA is never called)."""
+    """The demonstrator's share of the mixture (1: the demonstrator acts, MoPA is never called)."""
     checkpoint: str | None = None
     """MoPA checkpoint or run folder (null: the tiny preset at random init)."""
     workers: list[int] = field(default_factory=lambda: [1, 2])
@@ -210,7 +210,9 @@ def main(cfg: Any) -> None:
     base_workers = min(bench.workers)
     base = next((r["fps"] for r in rows if r["workers"] == base_workers), None)
     acting = (
-        "the expert" if bench.beta >= 1 else f"MoPA ({bench.checkpoint or 'tiny, random init'})"
+        "the demonstrator"
+        if bench.beta >= 1
+        else f"MoPA ({bench.checkpoint or 'tiny, random init'})"
     )
     where = f"{bench.suite} (one slot per skill)" if bench.suite else bench.skill
     lines = [

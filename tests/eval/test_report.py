@@ -50,17 +50,19 @@ def test_missing_skill_is_an_error_not_a_silent_gap() -> None:
 def test_write_report_files(tmp_path: Path) -> None:
     reps = [
         summarize("mopa", _results()),
-        summarize("expert", [EpisodeResult(r.skill, r.run, r.seed, True, 5) for r in _results()]),
+        summarize(
+            "demonstrator", [EpisodeResult(r.skill, r.run, r.seed, True, 5) for r in _results()]
+        ),
     ]
     paths = write_report(tmp_path, reps, _results(), {"protocol": {"runs": 3}})
     data = json.loads(paths["json"].read_text())
     assert data["name"] == "mopa" and data["mean"] == pytest.approx(reps[0].mean)
     assert set(data["skills"]) == {"MiniHAB-PickApple-v0", "MiniHAB-PlaceBowl-v0"}
-    assert [r["name"] for r in data["rows"]] == ["mopa", "expert"] and data["protocol"] == {
+    assert [r["name"] for r in data["rows"]] == ["mopa", "demonstrator"] and data["protocol"] == {
         "runs": 3
     }
     rows = list(csv.DictReader(paths["csv"].open()))
-    assert {r["method"] for r in rows} == {"mopa", "expert"} and rows[-1]["skill"] == "MEAN"
+    assert {r["method"] for r in rows} == {"mopa", "demonstrator"} and rows[-1]["skill"] == "MEAN"
     assert float(rows[0]["mean_return"]) == pytest.approx(1.5)
     assert data["skills"]["MiniHAB-PickApple-v0"]["mean_return"] == pytest.approx(1.5)
     assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -67,10 +67,16 @@ def test_evaluation_loads_the_ema_weights_unless_told_not_to(checkpoint: Path) -
     assert _same_weights(default, ema) and not default.training and default.noise_scale == 0.5
     raw = _load_actor(PolicySpec("checkpoint", str(checkpoint), ema=False), "cpu")
     assert _same_weights(raw, model)
-    assert _load_actor(PolicySpec("expert"), "cpu") is None
+    assert _load_actor(PolicySpec("demonstrator"), "cpu") is None
     # The analyses load through the same path (their ema= flag).
     assert _same_weights(load_for_analysis(str(checkpoint))[0], ema)
     assert _same_weights(load_for_analysis(str(checkpoint), ema=False)[0], model)
+
+
+def test_policy_spec_kind_expert_is_the_demonstrators_old_name() -> None:
+    with pytest.warns(DeprecationWarning, match='use PolicySpec\\("demonstrator"\\)'):
+        spec = PolicySpec("expert")
+    assert spec == PolicySpec("demonstrator")
 
 
 def test_a_checkpoint_without_ema_loads_its_model_weights(checkpoint: Path, tmp_path: Path) -> None:
@@ -94,7 +100,7 @@ class _DiesWhenUnpickled:
 def test_a_dead_worker_is_reported_with_its_skill_and_seeds() -> None:
     episodes = [EpisodeSpec(PICK, 0, _DiesWhenUnpickled()) for _ in range(2)]  # one per worker
     with pytest.raises(RuntimeError) as info:
-        run_episodes_parallel(episodes, PolicySpec("expert"), workers=2)
+        run_episodes_parallel(episodes, PolicySpec("demonstrator"), workers=2)
     assert str(info.value).startswith(
         f"an evaluation worker died while running {PICK} seeds [<dies>]: "
     )

@@ -14,7 +14,7 @@ from tensordict.nn import TensorDictModule
 from mopa_rl.keys import STATE_KEY
 from mopa_rl.online import collection
 from mopa_rl.online.collection import make_collector, split_trajectories, worker_factories
-from mopa_rl.online.mixture import BY_EXPERT_KEY, EXPERT_ACTION_KEY, MixturePolicy
+from mopa_rl.online.mixture import BY_DEMONSTRATOR_KEY, DEMONSTRATOR_ACTION_KEY, MixturePolicy
 from mopa_rl.splits import ONLINE_SEEDS
 
 SKILL = "MiniHAB-PickApple-v0"
@@ -79,7 +79,7 @@ def test_pick_place_and_open_skills_share_one_collector_with_cycling_workers() -
     from mopa_rl.envs.minihab import SKILLS
     from mopa_rl.online.rollouts import skill_of
 
-    # beta = 1: the expert acts, so every skill's episodes run to the time limit or succeed.
+    # beta = 1: the demonstrator acts, so every skill's episodes run to the time limit or succeed.
     policy = MixturePolicy(_linear_learner(0.0), beta=1.0, seed=0)
     collector = make_collector(
         MIXED, policy, episodes=3, workers=2, obs_mode="state", max_steps=8, seed=5
@@ -96,7 +96,7 @@ def test_pick_place_and_open_skills_share_one_collector_with_cycling_workers() -
         for t in trajs:
             assert t.length == 8 or t.success, (skill, t.length)
             assert t.data["next", "done"][-1].all() and not t.data["next", "done"][:-1].any()
-            assert t.data[EXPERT_ACTION_KEY].shape == (t.length, 11)
+            assert t.data[DEMONSTRATOR_ACTION_KEY].shape == (t.length, 11)
             assert t.instruction == SKILLS[skill].instruction
             info = t.data["next", "info"]
             # The suite's key set everywhere; what a skill does not check holds the filler.
@@ -122,8 +122,8 @@ def test_sync_collector_pushes_learner_weights_to_the_workers() -> None:
                 assert ONLINE_SEEDS.start <= t.seed < ONLINE_SEEDS.stop
                 assert t.instruction == "pick up the apple from the counter"
                 assert torch.allclose(t.data["action"], torch.full((12, 11), 0.1))
-                assert not t.data[BY_EXPERT_KEY].any()
-                labels = t.data[EXPERT_ACTION_KEY]
+                assert not t.data[BY_DEMONSTRATOR_KEY].any()
+                labels = t.data[DEMONSTRATOR_ACTION_KEY]
                 assert labels.shape == (12, 11) and labels.abs().max() <= 1
                 assert not torch.allclose(labels, t.data["action"])
             # The learner changes on this side; workers must act with the new weights.
@@ -169,7 +169,7 @@ def test_ray_collector_with_two_local_workers_syncs_weights() -> None:
                 assert t.length == 12 and torch.allclose(
                     t.data["action"], torch.full((12, 11), 0.1)
                 )
-                assert t.data[EXPERT_ACTION_KEY].shape == (12, 11)
+                assert t.data[DEMONSTRATOR_ACTION_KEY].shape == (12, 11)
             torch.nn.init.constant_(policy.learner.module.bias, -0.2)
             collector.update_policy_weights_(TensorDict.from_module(policy))
             new = torch.full((12, 11), -0.2)

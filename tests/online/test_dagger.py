@@ -21,7 +21,7 @@ from mopa_rl.keys import ACTION_KEY, STATE_KEY, image_key
 from mopa_rl.online.best import keep_best
 from mopa_rl.online.collection import Trajectory
 from mopa_rl.online.dagger import DaggerConfig, DaggerRun, beta_at, run_dagger
-from mopa_rl.online.mixture import BY_EXPERT_KEY, EXPERT_ACTION_KEY
+from mopa_rl.online.mixture import BY_DEMONSTRATOR_KEY, DEMONSTRATOR_ACTION_KEY
 from mopa_rl.online.rollouts import load_rollouts, stage_rollouts, to_buffer_episode
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -35,8 +35,8 @@ def _trajectory(t: int, success: bool) -> Trajectory:
         {
             STATE_KEY: torch.randn(t, 42, generator=g),
             ACTION_KEY: torch.rand(t, 11, generator=g),
-            EXPERT_ACTION_KEY: -torch.rand(t, 11, generator=g),
-            BY_EXPERT_KEY: torch.zeros(t, 1, dtype=torch.bool),
+            DEMONSTRATOR_ACTION_KEY: -torch.rand(t, 11, generator=g),
+            BY_DEMONSTRATOR_KEY: torch.zeros(t, 1, dtype=torch.bool),
             "next": {
                 f: torch.zeros(t, 1, dtype=torch.bool)
                 for f in ("terminated", "truncated", "success", "fail")
@@ -50,10 +50,10 @@ def _trajectory(t: int, success: bool) -> Trajectory:
     return Trajectory(data, "pick up the apple from the counter", 1_200_000_000 + t, success)
 
 
-def test_staging_keeps_expert_labels_or_successful_own_actions(tmp_path: Path) -> None:
+def test_staging_keeps_demonstrator_labels_or_successful_own_actions(tmp_path: Path) -> None:
     trajs = [_trajectory(5, False), _trajectory(7, True)]
-    rows = to_buffer_episode(trajs[0], CAMS, "expert")
-    assert torch.equal(rows[ACTION_KEY], trajs[0].data[EXPERT_ACTION_KEY])
+    rows = to_buffer_episode(trajs[0], CAMS, "demonstrator")
+    assert torch.equal(rows[ACTION_KEY], trajs[0].data[DEMONSTRATOR_ACTION_KEY])
     assert rows["success"].shape == (5,) and rows["success"].dtype == torch.bool
     assert torch.equal(
         to_buffer_episode(trajs[1], CAMS, "self")[ACTION_KEY], trajs[1].data["action"]
@@ -61,16 +61,38 @@ def test_staging_keeps_expert_labels_or_successful_own_actions(tmp_path: Path) -
     with pytest.raises(ValueError, match="labels must be"):
         to_buffer_episode(trajs[0], CAMS, "reward")
 
-    expert = stage_rollouts(tmp_path / "e", trajs, [SKILL], CAMS, "expert")
-    assert [(e.length, e.start, e.success) for e in expert] == [(5, 0, False), (7, 5, True)]
+    demonstrator = stage_rollouts(tmp_path / "e", trajs, [SKILL], CAMS, "demonstrator")
+    assert [(e.length, e.start, e.success) for e in demonstrator] == [(5, 0, False), (7, 5, True)]
     data, again = load_rollouts(tmp_path / "e")
-    assert again == expert and data.shape == (12,)
-    assert torch.equal(data[5:12][ACTION_KEY], trajs[1].data[EXPERT_ACTION_KEY])
+    assert again == demonstrator and data.shape == (12,)
+    assert torch.equal(data[5:12][ACTION_KEY], trajs[1].data[DEMONSTRATOR_ACTION_KEY])
     own = stage_rollouts(tmp_path / "s", trajs, [SKILL], CAMS, "self")
     assert [e.length for e in own] == [7]  # only the successful episode
     assert not (tmp_path / "s.tmp").exists()
     with pytest.raises(ValueError, match="matches 0 of the skills"):
-        stage_rollouts(tmp_path / "x", trajs, ["MiniHAB-OpenDrawer-v0"], CAMS, "expert")
+        stage_rollouts(tmp_path / "x", trajs, ["MiniHAB-OpenDrawer-v0"], CAMS, "demonstrator")
+
+
+def test_rollouts_staged_before_the_rename_still_load(tmp_path: Path) -> None:
+    """``episodes.json`` of older runs names the share ``expert_share`` (the demonstrators' old
+    name): a resumed run still reads it."""
+    staged = stage_rollouts(tmp_path / "e", [_trajectory(5, False)], [SKILL], CAMS, "demonstrator")
+    meta = tmp_path / "e" / "episodes.json"
+    records = json.loads(meta.read_text())
+    for r in records:
+        r["expert_share"] = r.pop("demonstrator_share")
+    meta.write_text(json.dumps(records))
+    assert load_rollouts(tmp_path / "e")[1] == staged
+
+
+def test_labels_expert_still_means_the_demonstrator_with_a_warning(tmp_path: Path) -> None:
+    cfg = DaggerConfig(checkpoint=str(tmp_path / "none"), out=str(tmp_path / "o"), labels="expert")
+    with (
+        pytest.warns(DeprecationWarning, match="use labels=demonstrator"),
+        pytest.raises(FileNotFoundError, match="does not exist"),
+    ):
+        DaggerRun(cfg)  # the alias is resolved before the (missing) checkpoint is looked up
+    assert cfg.labels == "demonstrator"
 
 
 def test_beta_schedule_decays_from_beta0() -> None:
@@ -123,11 +145,11 @@ def _config(run: Path, out: Path, iterations: int) -> DaggerConfig:
 @pytest.mark.sim
 @pytest.mark.render
 @pytest.mark.slow
-def test_dagger_iterations_grow_the_buffer_with_expert_labels_and_resume(
+def test_dagger_iterations_grow_the_buffer_with_demonstrator_labels_and_resume(
     imitation_run: tuple[Path, Path], tmp_path: Path
 ) -> None:
     from mopa_rl.data import make_demo_buffer
-    from mopa_rl.envs import make_env, make_expert
+    from mopa_rl.envs import make_demonstrator, make_env
 
     run, cache = imitation_run
     out = tmp_path / "dagger"
@@ -143,14 +165,14 @@ def test_dagger_iterations_grow_the_buffer_with_expert_labels_and_resume(
     assert first["collected"]["appended_frames"] == sum(e.length for e in episodes) == data.shape[0]
     assert all(e.length == 12 for e in episodes)
 
-    # Labels are the expert's actions on the visited states: replay the (beta = 1, expert-driven)
-    # episode from its seed and ask an independent expert.
+    # Labels are the demonstrator's actions on the visited states: replay the (beta = 1,
+    # demonstrator-driven) episode from its seed and ask an independent demonstrator.
     e = episodes[0]
     env = make_env(SKILL, obs_mode="state", sim_backend="cpu")
-    expert = make_expert(env)
+    demonstrator = make_demonstrator(env)
     td = env.reset(seed=e.seed)
     for t in range(6):
-        label = expert(td)["action"][0]
+        label = demonstrator(td)["action"][0]
         assert torch.allclose(data[ACTION_KEY][t], label, atol=1e-4), t
         assert torch.allclose(data[STATE_KEY][t], td["observation", "state"][0], atol=1e-4)
         td = env.step(td.set("action", data[ACTION_KEY][t][None]))["next"]

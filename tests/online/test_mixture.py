@@ -8,7 +8,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.modules.tensordict_module.actors import MultiStepActorWrapper
 
-from mopa_rl.online.mixture import BY_EXPERT_KEY, EXPERT_ACTION_KEY, MixturePolicy
+from mopa_rl.online.mixture import BY_DEMONSTRATOR_KEY, DEMONSTRATOR_ACTION_KEY, MixturePolicy
 
 
 class _Counting(torch.nn.Module):
@@ -25,33 +25,36 @@ class _Counting(torch.nn.Module):
 
 def _td(batch: int = 256) -> TensorDict:
     return TensorDict(
-        {"state": torch.zeros(batch, 3), EXPERT_ACTION_KEY: torch.full((batch, 11), -0.5)},
+        {"state": torch.zeros(batch, 3), DEMONSTRATOR_ACTION_KEY: torch.full((batch, 11), -0.5)},
         batch_size=[batch],
     )
 
 
-def test_beta_one_uses_the_expert_without_calling_the_learner() -> None:
+def test_beta_one_uses_the_demonstrator_without_calling_the_learner() -> None:
     net = _Counting(0.25)
     policy = MixturePolicy(TensorDictModule(net, ["state"], ["action"]), beta=1.0)
     out = policy(_td())
     assert torch.equal(out["action"], torch.full((256, 11), -0.5))
-    assert out[BY_EXPERT_KEY].all() and net.calls == 0
+    assert out[BY_DEMONSTRATOR_KEY].all() and net.calls == 0
 
 
 def test_mixing_follows_beta_and_is_seeded() -> None:
     def run(seed: int) -> torch.Tensor:
         policy = MixturePolicy(TensorDictModule(_Counting(0.25), ["state"], ["action"]), 0.3, seed)
-        return policy(_td(4000))[BY_EXPERT_KEY]
+        return policy(_td(4000))[BY_DEMONSTRATOR_KEY]
 
     flags = run(1)
     assert abs(flags.float().mean().item() - 0.3) < 0.03
     assert torch.equal(flags, run(1)) and not torch.equal(flags, run(2))
     policy = MixturePolicy(TensorDictModule(_Counting(0.25), ["state"], ["action"]), 0.0)
     out = policy(_td())
-    assert torch.equal(out["action"], torch.full((256, 11), 0.25)) and not out[BY_EXPERT_KEY].any()
+    assert (
+        torch.equal(out["action"], torch.full((256, 11), 0.25))
+        and not out[BY_DEMONSTRATOR_KEY].any()
+    )
     with pytest.raises(ValueError, match=r"beta must be in \[0, 1\]"):
         policy.set_beta(1.5)
-    with pytest.raises(KeyError, match="ExpertLabel"):
+    with pytest.raises(KeyError, match="DemonstratorLabel"):
         policy(TensorDict({"state": torch.zeros(2, 3)}, batch_size=[2]))
 
 
@@ -76,7 +79,7 @@ def test_a_chunk_executor_can_take_over_mid_episode() -> None:
     td.set("is_init", torch.zeros(8, 1, dtype=torch.bool))  # a later step of the same episodes
     policy.set_beta(0.5)
     out = policy(td)
-    learner = ~out[BY_EXPERT_KEY].squeeze(-1)
+    learner = ~out[BY_DEMONSTRATOR_KEY].squeeze(-1)
     assert learner.any() and torch.equal(
         out["action"][learner], torch.zeros(int(learner.sum()), 11)
     )

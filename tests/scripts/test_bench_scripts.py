@@ -100,7 +100,7 @@ def test_bench_minihab_success_and_throughput_smoke(tmp_path: Path) -> None:
     report = json.loads((out / "bench_minihab.json").read_text())
     assert len(report["success"]) == 2 and len(report["throughput"]) == 1
     assert report["throughput"][0]["workers"] == 1 and report["throughput"][0]["per_minute"] > 0
-    assert "Expert success" in stdout and (out / "bench_minihab.md").is_file()
+    assert "Demonstrator success" in stdout and (out / "bench_minihab.md").is_file()
 
 
 def test_bench_minihab_names_unknown_parts(tmp_path: Path) -> None:

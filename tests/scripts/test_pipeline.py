@@ -91,20 +91,20 @@ def test_demos_train_resume_evaluate(tmp_path: Path) -> None:
     assert len(list((evals / "videos").glob("*.mp4"))) == 1
     assert "| Method | PickApple | Mean |" in out.stdout
 
-    expert = _run(
+    demonstrator = _run(
         "scripts/evaluate.py",
-        "policy=expert",
+        "policy=demonstrator",
         f"suite={SKILL}",
         "runs=1",
         "episodes=1",
         "workers=1",
-        f"out={tmp_path / 'expert'}",
+        f"out={tmp_path / 'demonstrator'}",
     )
-    assert json.loads((tmp_path / "expert" / "results.json").read_text())["mean"] == 100.0, (
-        expert.stdout
+    assert json.loads((tmp_path / "demonstrator" / "results.json").read_text())["mean"] == 100.0, (
+        demonstrator.stdout
     )
 
-    # The diagnostic hybrid with every dim from the expert is the expert, step for step.
+    # The diagnostic hybrid with every dim from the demonstrator is the demonstrator, step for step.
     hybrid = [
         "scripts/evaluate.py",
         f"checkpoint={run}",
@@ -112,18 +112,18 @@ def test_demos_train_resume_evaluate(tmp_path: Path) -> None:
         "runs=1",
         "episodes=1",
         "workers=1",
-        "expert_dims=[0,1,2,3,4,5,6,7,8,9,10]",
+        "demonstrator_dims=[0,1,2,3,4,5,6,7,8,9,10]",
         f"out={tmp_path / 'hybrid'}",
     ]
     out = _run(*hybrid)
-    assert "+ expert dims [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10]" in out.stdout
+    assert "+ demonstrator dims [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10]" in out.stdout
     (ours,) = _episodes(tmp_path / "hybrid")
-    (theirs,) = _episodes(tmp_path / "expert")
+    (theirs,) = _episodes(tmp_path / "demonstrator")
     assert (ours["success"], ours["steps"]) == (theirs["success"], theirs["steps"])
     assert abs(ours["ret"] - theirs["ret"]) < 1e-6
     for bad, message in (
-        ("expert_prob=1.5", "expert_prob must be in [0, 1]"),
-        ("expert_dims=[3,11]", "expert_dims=[3, 11]: need distinct indices in 0..10"),
+        ("demonstrator_prob=1.5", "demonstrator_prob must be in [0, 1]"),
+        ("demonstrator_dims=[3,11]", "demonstrator_dims=[3, 11]: need distinct indices in 0..10"),
     ):
         proc = subprocess.run(
             [sys.executable, *hybrid[:-2], bad, f"out={tmp_path / 'bad'}"],

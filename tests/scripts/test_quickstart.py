@@ -1,5 +1,5 @@
 """``make quickstart``'s script at tiny settings: the chart holds the trained policy beside the
-experts on the same seeds, and the loss curve is written."""
+demonstrators on the same seeds, and the loss curve is written."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ def _quickstart(out: Path) -> subprocess.CompletedProcess:
     return proc
 
 
-def test_quickstart_reports_policy_beside_experts(tmp_path: Path) -> None:
+def test_quickstart_reports_policy_beside_demonstrators(tmp_path: Path) -> None:
     out = tmp_path / "qs"
     proc = _quickstart(out)
     skills = ["MiniHAB-OpenDrawer-v0", "MiniHAB-CloseDrawer-v0"]
@@ -52,16 +52,17 @@ def test_quickstart_reports_policy_beside_experts(tmp_path: Path) -> None:
     table = (out / "eval" / "results.md").read_text()
     rows = [line for line in table.splitlines() if line.startswith("| ")]
     assert any(r.startswith("| MoPA (run)") for r in rows), table
-    assert any(r.startswith("| expert") for r in rows), table
+    assert any(r.startswith("| demonstrator") for r in rows), table
     ours = [json.loads(x) for x in (out / "eval" / "episodes.jsonl").read_text().splitlines()]
     theirs = [
-        json.loads(x) for x in (out / "eval" / "expert" / "episodes.jsonl").read_text().splitlines()
+        json.loads(x)
+        for x in (out / "eval" / "demonstrator" / "episodes.jsonl").read_text().splitlines()
     ]
     assert [(e["skill"], e["seed"]) for e in ours] == [(e["skill"], e["seed"]) for e in theirs]
     assert all(e["steps"] == 8 for e in ours + theirs)  # 8 steps finish no skill
     assert (out / "run" / "loss.png").stat().st_size > 0
     assert (out / "eval" / "success.png").stat().st_size > 0
-    assert "training-loss curve" in proc.stdout and "| expert |" in proc.stdout
+    assert "training-loss curve" in proc.stdout and "| demonstrator |" in proc.stdout
 
     # A second call keeps the finished training run and redoes only the evaluation.
     again = _quickstart(out)

@@ -1,15 +1,16 @@
-"""Privileged MiniHAB experts as TensorDict modules: ``make_expert(env)(td)["action"]``.
+"""Privileged MiniHAB scripted demonstrators as TensorDict modules:
+``make_demonstrator(env)(td)["action"]``.
 
-The expert reads the simulator state of the env it was made for (base pose, joints, object and
-goal poses, the grasp check) at call time and writes the 11-D whole-body action ``(B, 11)`` for
+The demonstrator reads the simulator state of the env it was made for (base pose, joints, object
+and goal poses, the grasp check) at call time and writes the 11-D whole-body action ``(B, 11)`` for
 that state. It keeps no memory between calls, so it labels whatever state the env is in, whoever
 drove it there (DAgger). It does not read the input tensordict's observations; call it on the
 env's current step.
 
-How it acts (see :mod:`.experts_skills`): base navigation to a stand pose facing the fixture edge
-(:mod:`.experts_nav`) with the arm pre-shaping in the final standing frame; top-down grasp and place
+How it acts (see :mod:`.skills`): base navigation to a stand pose facing the fixture edge
+(:mod:`.nav`) with the arm pre-shaping in the final standing frame; top-down grasp and place
 with closed-form IK checked on the URDF chain by pytorch_kinematics (:mod:`.kinematics`); joint
-feedback toward the IK targets every step (:mod:`.experts_arm`).
+feedback toward the IK targets every step (:mod:`.arm`).
 """
 
 from __future__ import annotations
@@ -27,16 +28,16 @@ from ..env import MiniHABEnv
 from .skills import SkillPolicy
 from .state import snapshot
 
-__all__ = ["MiniHABExpert", "make_expert"]
+__all__ = ["MiniHABDemonstrator", "make_demonstrator"]
 
 
-class MiniHABExpert(TensorDictModuleBase):
-    """Feedback expert for a MiniHAB env built by :func:`mopa_rl.envs.make_env`.
+class MiniHABDemonstrator(TensorDictModuleBase):
+    """Feedback demonstrator for a MiniHAB env built by :func:`mopa_rl.envs.make_env`.
 
     Args:
         env: a :class:`~mopa_rl.envs.ManiSkillEnv` over a MiniHAB skill.
         coach: label a learner's states rather than demonstrate (see
-            :class:`~.experts_skills.SkillPolicy`): DAgger's labeller.
+            :class:`~.skills.SkillPolicy`): DAgger's labeller.
 
     ``forward(td)`` sets ``td["action"]``: float32 ``(B, 11)`` in [-1, 1] for the env's current state.
     """
@@ -49,7 +50,7 @@ class MiniHABExpert(TensorDictModuleBase):
         base = getattr(getattr(env, "gym_env", None), "unwrapped", None)
         if not isinstance(base, MiniHABEnv):
             raise TypeError(
-                "make_expert needs a ManiSkillEnv over a MiniHAB skill (mopa_rl.envs.make_env("
+                "make_demonstrator needs a ManiSkillEnv over a MiniHAB skill (mopa_rl.envs.make_env("
                 f"'MiniHAB-...')), got {type(env).__name__} wrapping {type(base).__name__}"
             )
         self.env = env
@@ -61,7 +62,7 @@ class MiniHABExpert(TensorDictModuleBase):
         return self.env.gym_env.unwrapped
 
     def actions(self) -> torch.Tensor:
-        """Expert actions ``(B, 11)`` float32 for the env's current state."""
+        """Demonstrator actions ``(B, 11)`` float32 for the env's current state."""
         sim = self.sim
         rows = [self.policy(snapshot(sim, i)) for i in range(sim.num_envs)]
         return torch.as_tensor(np.stack(rows), dtype=torch.float32, device=self.env.device)
@@ -70,14 +71,14 @@ class MiniHABExpert(TensorDictModuleBase):
         action = self.actions()
         if tensordict.batch_size != action.shape[:1]:
             raise ValueError(
-                f"expert for {self.env.env_id!r}: tensordict batch size {tuple(tensordict.batch_size)} "
+                f"demonstrator for {self.env.env_id!r}: tensordict batch size {tuple(tensordict.batch_size)} "
                 f"does not match the env's {tuple(action.shape[:1])}"
             )
         tensordict.set(ACTION_KEY, action)
         return tensordict
 
 
-def make_expert(env, coach: bool = False) -> MiniHABExpert:
-    """The privileged expert of a MiniHAB env made by :func:`mopa_rl.envs.make_env` (``coach``:
-    DAgger's labeller, see :class:`~.experts_skills.SkillPolicy`)."""
-    return MiniHABExpert(env, coach=coach)
+def make_demonstrator(env, coach: bool = False) -> MiniHABDemonstrator:
+    """The privileged demonstrator of a MiniHAB env made by :func:`mopa_rl.envs.make_env`
+    (``coach``: DAgger's labeller, see :class:`~.skills.SkillPolicy`)."""
+    return MiniHABDemonstrator(env, coach=coach)

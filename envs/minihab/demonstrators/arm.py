@@ -1,8 +1,8 @@
-"""Arm and gripper commands for the MiniHAB experts: frames, IK targets, joint feedback.
+"""Arm and gripper commands for the MiniHAB demonstrators: frames, IK targets, joint feedback.
 
 ``pd_joint_delta_pos`` does not accumulate targets (each step's target is the current joint
 position plus the delta) and its PD is overdamped, so a joint moves only part of the commanded
-delta per step and action 0 does not hold a position against gravity. The experts therefore
+delta per step and action 0 does not hold a position against gravity. The demonstrators therefore
 command ``clip(k * (q_target - q), -1, 1)`` every step toward joint targets from IK.
 """
 

@@ -1,7 +1,7 @@
-"""What every MiniHAB expert decides with: the step's :class:`Decision`, the shared tolerances and
-the arm helpers the skill experts (:mod:`.experts_skills`: Pick, Place) and the furniture experts
-(:mod:`.experts_furniture`: Open, Close) both build on. Neither of those imports the other's
-decisions: both import this module.
+"""What every MiniHAB demonstrator decides with: the step's :class:`Decision`, the shared
+tolerances and the arm helpers the skill demonstrators (:mod:`.skills`: Pick, Place) and the
+furniture demonstrators (:mod:`.furniture`: Open, Close) both build on. Neither of those imports
+the other's decisions: both import this module.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ CARTESIAN_GAIN = 0.6
 class Decision:
     """One step's choice: a phase name (for logs and tests), arm joint targets ``(7,)``, the
     gripper target (+1 open, -1 squeeze), the base command ``(forward, yaw)``, whether the arm
-    joints move in step (:func:`~.experts_arm.joint_action`) and the torso height target."""
+    joints move in step (:func:`~.arm.joint_action`) and the torso height target."""
 
     phase: str
     arm: np.ndarray

@@ -1,6 +1,6 @@
-"""Feedback experts for Open Fridge, Open Drawer and Close Drawer: a Snapshot -> 11-D action.
+"""Feedback demonstrators for Open Fridge, Open Drawer and Close Drawer: a Snapshot -> 11-D action.
 
-As for Pick and Place (:mod:`.experts_skills`), each step's phase is read off the state: the joint
+As for Pick and Place (:mod:`.skills`), each step's phase is read off the state: the joint
 position, whether the fingers are closed on the handle, where the gripper is relative to it and
 whether the base stands where the handle can be reached. So the policy labels any state (DAgger).
 
@@ -9,7 +9,7 @@ whether the base stands where the handle can be reached. So the policy labels an
    the arm pre-shaped in the standing frame (at rest while nearer) and the torso at the grip's
    height; then come in on the bar along the grip's approach axis and close the fingers.
 2. *Move*: holding the handle, the base tracks the stand pose of a joint position a little ahead
-   of the current one (:func:`~.experts_nav.track_pose`) and the arm the handle position there.
+   of the current one (:func:`~.nav.track_pose`) and the arm the handle position there.
    For the drawer the base backs straight away from the counter (or drives in to close it); for
    the door, base and arm turn as one rigid body about the hinge: the base backs up along a circle
    while the arm keeps its joints.
@@ -109,7 +109,7 @@ def plan_for(verb: str, spec: DrawerSpec | DoorSpec) -> Plan:
     if verb == "close":
         # Push a little past the stop: the joint limit takes the rest.
         return Plan(lo - 0.02 * span, lo + 0.5 * CLOSE_FRAC * span, 0.45, 4.0, 0.05, 0.12)
-    raise ValueError(f"furniture experts are for 'open' or 'close', got {verb!r}")
+    raise ValueError(f"furniture demonstrators are for 'open' or 'close', got {verb!r}")
 
 
 @dataclass(frozen=True)
@@ -190,7 +190,7 @@ def _handle(s: Snapshot, spec: DrawerSpec | DoorSpec) -> _Handle:
 
 
 class FurniturePolicy:
-    """The Open/Close experts over one :class:`ArmTargets` (shared IK).
+    """The Open/Close demonstrators over one :class:`ArmTargets` (shared IK).
 
     ``policy(snapshot)`` returns the action; :meth:`decide` also names the phase.
     """

@@ -1,4 +1,5 @@
-"""Base navigation for the MiniHAB experts: a feedback law from the base pose to (forward, yaw) rates.
+"""Base navigation for the MiniHAB demonstrators: a feedback law from the base pose to (forward,
+yaw) rates.
 
 The base drives forward/backward and turns (no lateral motion). The route to a stand pose ``S``
 (facing a fixture edge) is: turn toward the approach point ``A`` (:data:`~.layout.APPROACH_BACKOFF`
@@ -161,8 +162,8 @@ def track_pose(
     or backward (a Kanayama-style tracker: unlike :func:`drive_to` it never turns around).
 
     ``feedforward`` is the reference's own ``(forward m/s, yaw rad/s)``; the feedback on the pose
-    error comes on top. The furniture experts move ``ref`` with the joint of the drawer or door
-    the robot holds, and feed its measured rate forward.
+    error comes on top. The furniture demonstrators move ``ref`` with the joint of the drawer or
+    door the robot holds, and feed its measured rate forward.
     """
     c, s = np.cos(base[2]), np.sin(base[2])
     d = np.asarray(ref[:2]) - base[:2]

@@ -1,4 +1,4 @@
-"""Feedback policies of the MiniHAB experts: a :class:`~.experts_state.Snapshot` -> 11-D action.
+"""Feedback policies of the MiniHAB demonstrators: a :class:`~.state.Snapshot` -> 11-D action.
 
 No memory and no replayed trajectory: each step's phase is read off the state (is the object held,
 is the base at its stand pose, where is the gripper relative to the grasp point, how open are the
@@ -52,8 +52,8 @@ _COACH_LATERAL = 0.12  # coach: the base counts as standing this far (m) to the 
 
 
 class SkillPolicy:
-    """The experts of every MiniHAB skill over one :class:`ArmTargets` (the IK is shared between
-    calls): Pick and Place here, Open and Close in :class:`~.experts_furniture.FurniturePolicy`.
+    """The demonstrators of every MiniHAB skill over one :class:`ArmTargets` (the IK is shared
+    between calls): Pick and Place here, Open and Close in :class:`~.furniture.FurniturePolicy`.
 
     ``policy(snapshot)`` returns the action; :meth:`decide` also tells which phase chose it.
 
@@ -62,8 +62,8 @@ class SkillPolicy:
         coach: label for a learner (DAgger) rather than demonstrate: a base that arrives up to
             12 cm (instead of 5-7 cm) to the side of its stand pose counts as standing, so the
             label is "work from here" (the arm works in the current base frame) instead of the
-            exact expert's long back-up-and-re-enter manoeuvre, which a learner whose base stops
-            a few centimetres off cannot tell apart from standing (He et al., 2012, "imitation
+            exact demonstrator's long back-up-and-re-enter manoeuvre, which a learner whose base
+            stops a few centimetres off cannot tell apart from standing (He et al., 2012, "imitation
             learning by coaching"). Pick and Place only.
     """
 

@@ -1,4 +1,4 @@
-"""The privileged state the MiniHAB experts read, as numpy, for one sub-env."""
+"""The privileged state the MiniHAB demonstrators read, as numpy, for one sub-env."""
 
 from __future__ import annotations
 

@@ -1,8 +1,9 @@
-"""The experts' actions are pinned: a refactoring of the expert code must leave every action of
-these episodes unchanged (demos generated before and after are the same for the same seeds).
+"""The demonstrators' actions are pinned: a refactoring of the demonstrator code must leave every
+action of these episodes unchanged (demos generated before and after are the same for the same
+seeds).
 
-Fingerprints were recorded with the experts as of 2026-12-18 (two seeds per skill, state mode):
-the episode length, the success flag and sums of the 11-D actions. Equal code gives bit-equal
+Fingerprints were recorded with the demonstrators as of 2026-12-18 (two seeds per skill, state
+mode): the episode length, the success flag and sums of the 11-D actions. Equal code gives bit-equal
 actions; the relative tolerance only absorbs the order of float summation."""
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from mopa_rl.envs import make_expert
+from mopa_rl.envs import make_demonstrator
 from mopa_rl.envs.minihab import SUITES
 
 SEEDS = (0, 7)
@@ -35,11 +36,11 @@ FINGERPRINTS: dict[tuple[str, int], tuple[int, bool, float, float]] = {
 
 
 def fingerprint(env, seed: int) -> tuple[int, bool, float, float]:
-    expert = make_expert(env)
+    demonstrator = make_demonstrator(env)
     td = env.reset(seed=seed)
     actions = []
     for _ in range(env.max_episode_steps):
-        td = expert(td)
+        td = demonstrator(td)
         actions.append(td["action"].clone())
         td = env.step(td)["next"]
         if bool(td["done"]):
@@ -50,7 +51,7 @@ def fingerprint(env, seed: int) -> tuple[int, bool, float, float]:
 
 @pytest.mark.sim
 @pytest.mark.parametrize("env_id", SUITES["MiniHAB-SetTable"])
-def test_expert_actions_are_unchanged(minihab_env, env_id: str) -> None:
+def test_demonstrator_actions_are_unchanged(minihab_env, env_id: str) -> None:
     env = minihab_env(env_id)
     for seed in SEEDS:
         steps, success, total, magnitude = fingerprint(env, seed)

@@ -1,4 +1,5 @@
-"""The privileged experts: success on fixed seeds, recovery from another policy's states, API."""
+"""The privileged scripted demonstrators: success on fixed seeds, recovery from another policy's
+states, API."""
 
 from __future__ import annotations
 
@@ -9,21 +10,24 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModuleBase
 
-from mopa_rl.envs import make_expert
+from mopa_rl.envs import make_demonstrator
 from mopa_rl.envs.minihab import SUITES
 
 SETTABLE = SUITES["MiniHAB-SetTable"]
-#: Seeds 0-3 the expert fails, per skill. With MS-HAB's spawn procedure it succeeds on all 28
+#: Seeds 0-3 the demonstrator fails, per skill. With MS-HAB's spawn procedure it succeeds on all 28
 #: (in 82-161 steps; 97-100% over 100 held-out seeds, scripts/bench/minihab.py).
 KNOWN_MISSES: dict[str, set[int]] = {}
 
 
-def _episode(env, expert, seed: int, noisy_steps: int = 0, sigma: float = 0.0) -> tuple[bool, int]:
-    """Expert episode; the first ``noisy_steps`` actions come from a perturbed (other) policy."""
+def _episode(
+    env, demonstrator, seed: int, noisy_steps: int = 0, sigma: float = 0.0
+) -> tuple[bool, int]:
+    """Demonstrator episode; the first ``noisy_steps`` actions come from a perturbed (other)
+    policy."""
     gen = torch.Generator().manual_seed(seed)
     td = env.reset(seed=seed)
     for t in range(env.max_episode_steps):
-        td = expert(td)
+        td = demonstrator(td)
         if t < noisy_steps:
             td["action"] = (td["action"] + sigma * torch.randn(1, 11, generator=gen)).clamp(-1, 1)
         td = env.step(td)["next"]
@@ -34,66 +38,67 @@ def _episode(env, expert, seed: int, noisy_steps: int = 0, sigma: float = 0.0) -
 
 @pytest.mark.sim
 @pytest.mark.parametrize("env_id", SETTABLE)
-def test_expert_succeeds_on_fixed_seeds(minihab_env, env_id: str) -> None:
+def test_demonstrator_succeeds_on_fixed_seeds(minihab_env, env_id: str) -> None:
     env = minihab_env(env_id)
-    expert = make_expert(env)
+    demonstrator = make_demonstrator(env)
     # Each seed's outcome is pinned: a new miss and a miss that went away both fail.
-    outcomes = {seed: _episode(env, expert, seed) for seed in range(4)}
+    outcomes = {seed: _episode(env, demonstrator, seed) for seed in range(4)}
     missed = {seed for seed, (ok, _) in outcomes.items() if not ok}
     assert missed == KNOWN_MISSES.get(env_id, set()), f"{env_id}: (success, steps) {outcomes}"
 
 
 @pytest.mark.sim
 @pytest.mark.parametrize("env_id", SETTABLE)
-def test_expert_labels_states_another_policy_led_to(minihab_env, env_id: str) -> None:
-    """DAgger: 40 steps of a noisy policy, then the expert takes over from wherever it is."""
+def test_demonstrator_labels_states_another_policy_led_to(minihab_env, env_id: str) -> None:
+    """DAgger: 40 steps of a noisy policy, then the demonstrator takes over from wherever it is."""
     env = minihab_env(env_id)
-    ok, steps = _episode(env, make_expert(env), seed=5, noisy_steps=40, sigma=0.3)
+    ok, steps = _episode(env, make_demonstrator(env), seed=5, noisy_steps=40, sigma=0.3)
     assert ok, f"{env_id}: no recovery in {steps} steps"
 
 
 @pytest.mark.sim
-def test_expert_is_a_stateless_tensordict_module(minihab_env) -> None:
+def test_demonstrator_is_a_stateless_tensordict_module(minihab_env) -> None:
     env = minihab_env("MiniHAB-PlaceBowl-v0")
-    expert = make_expert(env)
-    assert isinstance(expert, TensorDictModuleBase) and expert.out_keys == ["action"]
+    demonstrator = make_demonstrator(env)
+    assert isinstance(demonstrator, TensorDictModuleBase) and demonstrator.out_keys == ["action"]
     td = env.reset(seed=9)
-    first = expert(td.clone())["action"]
+    first = demonstrator(td.clone())["action"]
     assert first.shape == (1, 11) and first.dtype == torch.float32
     assert first.abs().max() <= 1.0
-    torch.testing.assert_close(expert(td.clone())["action"], first)  # no hidden memory
+    torch.testing.assert_close(demonstrator(td.clone())["action"], first)  # no hidden memory
     with pytest.raises(ValueError, match="batch size"):
-        expert(td.reshape(-1).expand(2).clone())
+        demonstrator(td.reshape(-1).expand(2).clone())
 
 
-def test_make_expert_refuses_other_envs() -> None:
+def test_make_demonstrator_refuses_other_envs() -> None:
     stub = SimpleNamespace(gym_env=SimpleNamespace(unwrapped=object()))
     with pytest.raises(TypeError, match="MiniHAB"):
-        make_expert(stub)
+        make_demonstrator(stub)
 
 
 @pytest.mark.sim
-def test_expert_label_transform_labels_every_state(minihab_env) -> None:
+def test_demonstrator_label_transform_labels_every_state(minihab_env) -> None:
     from torchrl.envs import TransformedEnv
     from torchrl.envs.utils import check_env_specs
 
-    from mopa_rl.envs.minihab import EXPERT_ACTION_KEY, ExpertLabel
+    from mopa_rl.envs.minihab import DEMONSTRATOR_ACTION_KEY, DemonstratorLabel
 
     base = minihab_env("MiniHAB-PickApple-v0")
-    env = TransformedEnv(base, ExpertLabel())
+    env = TransformedEnv(base, DemonstratorLabel())
     check_env_specs(env)
-    expert = make_expert(base)
+    demonstrator = make_demonstrator(base)
     td = env.reset(seed=3)
     gen = torch.Generator().manual_seed(0)
     for _ in range(3):
-        torch.testing.assert_close(td[EXPERT_ACTION_KEY], expert.actions())
+        torch.testing.assert_close(td[DEMONSTRATOR_ACTION_KEY], demonstrator.actions())
         td = env.step(td.set("action", torch.rand(1, 11, generator=gen) * 2 - 1))["next"]
-    torch.testing.assert_close(td[EXPERT_ACTION_KEY], expert.actions())
+    torch.testing.assert_close(td[DEMONSTRATOR_ACTION_KEY], demonstrator.actions())
 
 
 def _park_beside_stand_pose(env, lateral: float, seed: int = 3):
     """Reset, then put the base at the Pick stand pose shifted ``lateral`` metres sideways (as a
-    learner's base may stop); returns the reset tensordict (the experts read the simulator)."""
+    learner's base may stop); returns the reset tensordict (the demonstrators read the
+    simulator)."""
     import numpy as np
 
     from mopa_rl.envs.minihab.demonstrators.state import snapshot
@@ -111,9 +116,9 @@ def _park_beside_stand_pose(env, lateral: float, seed: int = 3):
     return td
 
 
-def _run(env, expert, td, steps: int = 160) -> tuple[bool, int]:
+def _run(env, demonstrator, td, steps: int = 160) -> tuple[bool, int]:
     for t in range(steps):
-        td = env.step(expert(td))["next"]
+        td = env.step(demonstrator(td))["next"]
         if bool(td["done"]):
             return bool(td["success"]), t + 1
     return False, steps
@@ -121,12 +126,13 @@ def _run(env, expert, td, steps: int = 160) -> tuple[bool, int]:
 
 @pytest.mark.sim
 def test_coach_works_from_a_base_parked_beside_the_stand_pose(minihab_env) -> None:
-    """DAgger's labeller: 9-11 cm to the side, the exact expert backs up to re-enter (a manoeuvre
-    the demos never show; at 11 cm it runs out of time), the coach grasps from where it is."""
+    """DAgger's labeller: 9-11 cm to the side, the exact demonstrator backs up to re-enter (a
+    manoeuvre the demos never show; at 11 cm it runs out of time), the coach grasps from where it
+    is."""
     from mopa_rl.envs.minihab.demonstrators.state import snapshot
 
     env = minihab_env("MiniHAB-PickApple-v0")
-    exact, coach = make_expert(env), make_expert(env, coach=True)
+    exact, coach = make_demonstrator(env), make_demonstrator(env, coach=True)
     for lateral in (0.09, -0.11):
         td = _park_beside_stand_pose(env, lateral)
         s = snapshot(env.gym_env.unwrapped, 0)
@@ -136,7 +142,7 @@ def test_coach_works_from_a_base_parked_beside_the_stand_pose(minihab_env) -> No
         assert works.base == (0.0, 0.0) and works.phase not in ("turn", "drive"), works
         ok, steps = _run(env, coach, td)
         assert ok, f"coach at {lateral:+.2f} m: no success in {steps} steps"
-    # Where the exact expert stands anyway (on its own route), the two agree.
+    # Where the exact demonstrator stands anyway (on its own route), the two agree.
     td = _park_beside_stand_pose(env, 0.03)
     s = snapshot(env.gym_env.unwrapped, 0)
     assert exact.policy.decide(s).phase == coach.policy.decide(s).phase
@@ -145,18 +151,18 @@ def test_coach_works_from_a_base_parked_beside_the_stand_pose(minihab_env) -> No
 
 @pytest.mark.sim
 def test_collector_envs_label_with_the_coach_when_asked() -> None:
-    """DaggerConfig.coach -> make_collector -> EnvFactory -> ExpertLabel: the worker env labels a
-    parked-beside state with the coach's action, not the exact expert's back-up."""
-    from mopa_rl.envs.minihab import EXPERT_ACTION_KEY
+    """DaggerConfig.coach -> make_collector -> EnvFactory -> DemonstratorLabel: the worker env
+    labels a parked-beside state with the coach's action, not the exact demonstrator's back-up."""
+    from mopa_rl.envs.minihab import DEMONSTRATOR_ACTION_KEY
     from mopa_rl.online.collection import EnvFactory
 
     for coach in (False, True):
         env = EnvFactory("MiniHAB-PickApple-v0", seed=0, obs_mode="state", coach=coach)()
         base = env.base_env
         td = _park_beside_stand_pose(base, 0.09)
-        label = env.transform[-1]._label(td)[EXPERT_ACTION_KEY]  # what reset/step write
-        torch.testing.assert_close(label, make_expert(base, coach=coach).actions())
-        assert (label[0, 9] < 0) != coach  # the exact expert backs up, the coach does not
+        label = env.transform[-1]._label(td)[DEMONSTRATOR_ACTION_KEY]  # what reset/step write
+        torch.testing.assert_close(label, make_demonstrator(base, coach=coach).actions())
+        assert (label[0, 9] < 0) != coach  # the exact demonstrator backs up, the coach does not
         env.close()
 
 
@@ -196,7 +202,8 @@ def test_corridor_follower_fixes_a_sideways_offset_without_shuttling() -> None:
 
 def test_furniture_base_backs_out_instead_of_turning_round() -> None:
     """Between the stand pose and the fixture, facing it (the Open/Close start box): the
-    furniture experts back straight out to the approach point; Pick/Place keep turning round."""
+    furniture demonstrators back straight out to the approach point; Pick/Place keep turning
+    round."""
     from mopa_rl.envs.minihab.demonstrators.nav import NavConfig, drive_to
     from mopa_rl.envs.minihab.furniture import DRAWER
 

@@ -1,5 +1,5 @@
 """Open Fridge / Open Drawer / Close Drawer: MS-HAB's joint thresholds, the starting state, the
-handle in the observation, furniture-like joints, and an expert that pulls with the base."""
+handle in the observation, furniture-like joints, and a demonstrator that pulls with the base."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from mopa_rl.envs import make_expert
+from mopa_rl.envs import make_demonstrator
 from mopa_rl.envs.minihab import checks as C
 from mopa_rl.envs.minihab.episode import CLOSE_START_OPEN
 
@@ -147,15 +147,15 @@ def test_drawer_joint_is_damped_like_furniture(minihab_env, hold) -> None:
 
 
 @pytest.mark.sim
-def test_drawer_expert_drives_backwards_while_holding_the_handle(minihab_env) -> None:
+def test_drawer_demonstrator_drives_backwards_while_holding_the_handle(minihab_env) -> None:
     env = minihab_env("MiniHAB-OpenDrawer-v0")
     sim = env.gym_env.unwrapped
-    expert = make_expert(env)
+    demonstrator = make_demonstrator(env)
     td = env.reset(seed=0)
     pulls: list[np.ndarray] = []
     for _ in range(env.max_episode_steps):
         q_before = float(sim.furniture.qpos()[0])
-        td = env.step(expert(td))["next"]
+        td = env.step(demonstrator(td))["next"]
         if bool(td["info", "is_grasped"]) and float(sim.furniture.qpos()[0]) > q_before + 1e-3:
             pulls.append(sim.agent.base_link.pose.p[0, :2].numpy().copy())
         if bool(td["done"]):

@@ -1,5 +1,5 @@
-"""DART demos: the executed action is noisy, the recorded label is the expert's clean action for
-the state the noise led to; schedule, seeding, the kept/dropped failures and the file layout."""
+"""DART demos: the executed action is noisy, the recorded label is the demonstrator's clean action
+for the state the noise led to; schedule, seeding, the kept/dropped failures and the file layout."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import torch
 
 from mopa_rl.data import make_demo_buffer
 from mopa_rl.embodiment import FETCH
-from mopa_rl.envs import make_env, make_expert
+from mopa_rl.envs import make_demonstrator, make_env
 from mopa_rl.envs.minihab.demo_generation import DemoJob, generate_demos
 from mopa_rl.envs.minihab.noise import NOISE_GROUPS, DemoNoise
 from mopa_rl.envs.minihab.recording import record_episode
@@ -47,25 +47,25 @@ def test_schedule_is_seeded_and_follows_the_window() -> None:
 
 
 @pytest.mark.sim
-def test_recorded_labels_are_the_experts_clean_actions_on_the_noisy_states() -> None:
+def test_recorded_labels_are_the_demonstrators_clean_actions_on_the_noisy_states() -> None:
     env = make_env(SKILL, obs_mode="state", sim_backend="cpu")
-    expert = make_expert(env)
+    demonstrator = make_demonstrator(env)
     try:
         noise = DemoNoise(arm=0.3, base=0.3, stop=40)
-        rec = record_episode(env, expert, seed=11, noise=noise)
+        rec = record_episode(env, demonstrator, seed=11, noise=noise)
         labels = rec.writer_kwargs["actions"]
         executed = rec.writer_kwargs["step_data"]["executed_actions"]
         assert rec.noisy and executed.shape == labels.shape
         assert np.abs(executed[:40] - labels[:40]).max() > 0.1  # the noise was executed
         np.testing.assert_array_equal(executed[40:], labels[40:])  # the window closed at 40
-        # Replay the executed actions: at every state the expert's own action is the label.
+        # Replay the executed actions: at every state the demonstrator's own action is the label.
         td = env.reset(seed=11)
         for t in range(min(len(labels), 60)):
-            clean = FETCH.to_robot_action(expert(td.clone())["action"].clamp(-1, 1))[0]
+            clean = FETCH.to_robot_action(demonstrator(td.clone())["action"].clamp(-1, 1))[0]
             np.testing.assert_allclose(clean.numpy(), labels[t], atol=1e-6)
             act = FETCH.from_robot_action(torch.from_numpy(executed[t]))[None]
             td = env.step(td.set("action", act))["next"]
-        clean_rec = record_episode(env, expert, seed=11)
+        clean_rec = record_episode(env, demonstrator, seed=11)
         assert not clean_rec.noisy and "step_data" not in clean_rec.writer_kwargs
     finally:
         env.close()
