@@ -36,6 +36,8 @@ class EnvConfig:
     """ManiSkill reward mode; None keeps the task's default."""
     mshab: dict[str, str] = field(default_factory=dict)
     """MS-HAB only: task, split, target."""
+    robot_mesh_keep: float | None = None
+    """Render the robot from decimated visual meshes (share of triangles kept); None: original."""
 
 
 def make_env_from_config(cfg: Any, **overrides: Any) -> Any:

@@ -12,6 +12,7 @@ from mopa_rl.embodiment import Embodiment, get_embodiment
 from .assets import check_maniskill_assets
 from .maniskill_env import OBS_MODES, ManiSkillEnv
 from .mshab import MSHAB_ENV_IDS, make_mshab_gym_env
+from .robot_lod import lod_agent
 from .vulkan import SETUP_HINT, VulkanUnavailableError, is_vulkan_error
 
 __all__ = ["list_env_ids", "make_env", "resolve_backends"]
@@ -87,6 +88,7 @@ def make_env(
     seed_range: tuple[int, int] | None = None,
     info_keys: Mapping[str, torch.dtype] | None = None,
     render_on_demand: bool = False,
+    robot_mesh_keep: float | None = None,
     **gym_kwargs: Any,
 ) -> ManiSkillEnv:
     """Build a TorchRL env (:class:`ManiSkillEnv`) for a ManiSkill, MiniHAB or MS-HAB task.
@@ -113,6 +115,11 @@ def make_env(
             ``None``: the task's own (see :class:`ManiSkillEnv`).
         render_on_demand: skip the cameras on steps whose input has ``"observe_next"`` False
             (:func:`mopa_rl.models.make_chunk_executor` sets it between replans).
+        robot_mesh_keep: render the robot from visual meshes decimated to this share of their
+            triangles, in ``(0, 1)`` (:mod:`mopa_rl.envs.robot_lod`; built once, cached in the
+            asset folder). Simulation and collision geometry are unchanged, only images differ:
+            0.25 renders MiniHAB's two cameras about 2x faster (``docs/results.md``). ``None``:
+            the original meshes.
         gym_kwargs: forwarded to ``gym.make``.
 
     Raises:
@@ -132,6 +139,7 @@ def make_env(
         "control_mode": emb.control_mode,
         "sim_backend": sim,
         "render_backend": render,
+        "robot_uids": emb.name if robot_mesh_keep is None else lod_agent(emb.name, robot_mesh_keep),
         **gym_kwargs,
     }
     if image_size is not None:
@@ -160,7 +168,7 @@ def make_env(
                     f"env {env_id!r} does not support robot {emb.name!r} (it supports {supported})"
                 )
             check_maniskill_assets(env_id)
-            gym_env = gym.make(env_id, robot_uids=emb.name, **kwargs)
+            gym_env = gym.make(env_id, **kwargs)
     except RuntimeError as err:
         if is_vulkan_error(err):
             raise VulkanUnavailableError(

@@ -56,6 +56,10 @@ class EvaluateConfig:
     0-6 arm, 7 gripper, 8 torso, 9-10 base), the checkpoint the rest."""
     demonstrator_prob: float = 0.0
     """Diagnostic hybrid: the demonstrator's whole action on this share of steps, at random."""
+    robot_mesh_keep: float | None = None
+    """Render the robot from visual meshes decimated to this share of their triangles (0.25:
+    about 2x faster cameras on a CPU, images slightly different; docs/results.md). null: the
+    original meshes. Recorded in results.json's protocol."""
     out: str = MISSING
     # Deprecated spellings of the three keys above (the demonstrators were called experts): still
     # accepted, with a warning naming the new key; so is policy=expert.
@@ -86,6 +90,11 @@ def _run(cfg: EvaluateConfig, spec: PolicySpec, out: Path, name: str) -> Any:
             out_dir=out,
             name=name,
             on_result=tick,
+            env_kwargs=(
+                {"robot_mesh_keep": cfg.robot_mesh_keep}
+                if cfg.robot_mesh_keep is not None
+                else None
+            ),
         )
 
 

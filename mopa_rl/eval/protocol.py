@@ -57,8 +57,10 @@ def evaluate_suite(
     name: str | None = None,
     on_result: Callable[[EpisodeResult], None] | None = None,
     extra: dict[str, Any] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> tuple[SuiteReport, dict[str, Path]]:
-    """Evaluate ``policy`` on every skill of ``suite`` and write the report into ``out_dir``."""
+    """Evaluate ``policy`` on every skill of ``suite`` and write the report into ``out_dir``
+    (``env_kwargs``: more :func:`mopa_rl.envs.make_env` arguments, recorded in the protocol)."""
     skills = suite_skills(suite)
     plan = episode_plan(skills, runs, episodes, videos)
     out = Path(out_dir)
@@ -69,6 +71,7 @@ def evaluate_suite(
         max_steps=max_steps,
         video_dir=out / "videos",
         on_result=on_result,
+        env_kwargs=env_kwargs,
     )
     label = name or (
         "demonstrator" if policy.kind == "demonstrator" else Path(policy.path or "policy").name
@@ -79,6 +82,7 @@ def evaluate_suite(
         "episodes": episodes,
         "max_steps": max_steps,
         "seeds": "mopa_rl.splits.eval_seeds",
+        **({"env_kwargs": dict(env_kwargs)} if env_kwargs else {}),
     }
     paths = write_report(out, [report], results, {"protocol": protocol, **dict(extra or {})})
     return report, paths

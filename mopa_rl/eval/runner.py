@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -152,6 +152,7 @@ def run_episodes(
     obs_mode: str | None = None,
     assist: PolicySpec | None = None,
     render_on_demand: bool = True,
+    env_kwargs: Mapping[str, Any] | None = None,
 ) -> list[EpisodeResult]:
     """Run ``episodes`` in this process with ``policy`` (a MoPA policy, or ``None`` = the
     demonstrator; ``assist``: a :class:`PolicySpec` whose ``demonstrator_dims`` /
@@ -159,7 +160,8 @@ def run_episodes(
 
     ``obs_mode`` None: ``"rgb"`` when the policy reads cameras or the episode is filmed, else
     ``"state"`` (no rendering; the simulation, and so the outcome, is the same).
-    ``render_on_demand``: render only the observations the executor reads (identical outcomes)."""
+    ``render_on_demand``: render only the observations the executor reads (identical outcomes).
+    ``env_kwargs``: more :func:`mopa_rl.envs.make_env` arguments (e.g. ``robot_mesh_keep``)."""
     from mopa_rl.envs import make_env  # the simulator: imported only where envs are built
 
     results: list[EpisodeResult] = []
@@ -176,6 +178,7 @@ def run_episodes(
                     render_mode="rgb_array",
                     max_episode_steps=max_steps,
                     render_on_demand=lazy,
+                    **dict(env_kwargs or {}),
                 )
                 envs[spec.skill, mode, lazy] = (
                     TransformedEnv(env, InitTracker()),
@@ -263,7 +266,11 @@ def _worker_init(threads: int) -> None:
 
 
 def _worker_task(
-    policy_spec: PolicySpec, episodes: list[EpisodeSpec], max_steps: int, video_dir: str | None
+    policy_spec: PolicySpec,
+    episodes: list[EpisodeSpec],
+    max_steps: int,
+    video_dir: str | None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> list[EpisodeResult]:
     key = repr(policy_spec)
     if key not in _WORKER_POLICY:
@@ -276,6 +283,7 @@ def _worker_task(
         n_exec=policy_spec.n_exec,
         video_dir=video_dir,
         assist=policy_spec,
+        env_kwargs=env_kwargs,
     )
 
 
@@ -299,8 +307,10 @@ def run_episodes_parallel(
     max_steps: int = 200,
     video_dir: str | Path | None = None,
     on_result: Callable[[EpisodeResult], None] | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
 ) -> list[EpisodeResult]:
     """Run ``episodes`` over ``workers`` processes; results come back in the input order.
+    ``env_kwargs``: more :func:`mopa_rl.envs.make_env` arguments for every env.
 
     Raises:
         RuntimeError: a worker died (the message names the skill and seeds it was running).
@@ -316,6 +326,7 @@ def run_episodes_parallel(
                 n_exec=policy_spec.n_exec,
                 video_dir=video_dir,
                 assist=policy_spec,
+                env_kwargs=env_kwargs,
             )
             out.append(r)
             if on_result is not None:
@@ -334,6 +345,7 @@ def run_episodes_parallel(
                 task,
                 max_steps,
                 None if video_dir is None else str(video_dir),
+                dict(env_kwargs or {}),
             ): task
             for task in _chunks(episodes, workers)
         }

@@ -110,3 +110,20 @@ def test_bench_minihab_names_unknown_parts(tmp_path: Path) -> None:
         capture_output=True, text=True, timeout=300, cwd=ROOT,
     )  # fmt: skip
     assert proc.returncode != 0 and "parts may contain 'success' and 'throughput'" in proc.stderr
+
+
+@pytest.mark.sim
+@pytest.mark.render
+@pytest.mark.slow
+def test_bench_render_compares_original_and_decimated_meshes(tmp_path: Path) -> None:
+    out = tmp_path / "render"
+    stdout = _run(
+        "bench/render.py", "keep=[0.25]", "steps=4", "repeats=1", "seeds=[3]", f"out={out}"
+    )
+    rows = json.loads((out / "bench_render.json").read_text())
+    assert [r["robot_mesh_keep"] for r in rows] == [None, 0.25]  # the reference row is added
+    assert rows[0]["mean_abs_pixel_diff"] == 0.0 and rows[0]["speedup"] == 1.0
+    assert rows[1]["robot_triangles"] < rows[0]["robot_triangles"]
+    assert rows[1]["mean_abs_pixel_diff"] > 0 and rows[1]["rgb_steps_per_s"] > 0
+    assert (out / "frames_keep0.25.png").is_file()
+    assert (out / "bench_render.md").read_text().strip() in stdout
