@@ -51,6 +51,9 @@ class MakeDemosConfig:
     """auto | cpu | gpu."""
     image_size: int | None = None
     """Camera resolution; None keeps Fetch's 128."""
+    robot_mesh_keep: float | None = None
+    """Record the cameras with the robot rendered from decimated meshes (this share of their
+    triangles, e.g. 0.25: about 2x faster rendering; docs/results.md); null: original meshes."""
     commit_every: int = 10
     """Episodes per durable commit (what a kill can lose at most)."""
     max_attempts_factor: float = 2.0
@@ -78,6 +81,8 @@ def _job(cfg: MakeDemosConfig) -> Any:
             "episodes_per_skill, workers and commit_every must be >= 1, got "
             f"{cfg.episodes_per_skill}, {cfg.workers}, {cfg.commit_every}"
         )
+    if cfg.robot_mesh_keep is not None and cfg.obs_mode == "state":
+        raise ValueError("robot_mesh_keep changes rendered images only: use obs_mode=rgb or rgbd")
     skills = (cfg.skill,) if cfg.skill is not None else suite_skills(cfg.suite)
     return DemoJob(
         skills=tuple(skills),
@@ -92,6 +97,7 @@ def _job(cfg: MakeDemosConfig) -> Any:
         max_attempts_factor=cfg.max_attempts_factor,
         progress=cfg.progress,
         noise=cfg.noise if cfg.noise.enabled else None,
+        robot_mesh_keep=cfg.robot_mesh_keep,
     )
 
 

@@ -50,6 +50,7 @@ class DemoJob:
     max_attempts_factor: float = 2.0
     progress: bool = True
     noise: DemoNoise | None = None
+    robot_mesh_keep: float | None = None
 
 
 # -- worker side (module level: spawned workers import this module) ------------------------------
@@ -57,13 +58,20 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(
-    obs_mode: str, render_backend: str, image_size: int | None, noise: DemoNoise | None = None
+    obs_mode: str,
+    render_backend: str,
+    image_size: int | None,
+    noise: DemoNoise | None = None,
+    robot_mesh_keep: float | None = None,
 ) -> None:
     import torch
 
     torch.set_num_threads(1)  # one simulation per core; extra threads only contend
     _WORKER.update(
-        settings=(obs_mode, render_backend, image_size), skill=None, env=None, noise=noise
+        settings=(obs_mode, render_backend, image_size, robot_mesh_keep),
+        skill=None,
+        env=None,
+        noise=noise,
     )
 
 
@@ -82,7 +90,7 @@ class _Runner:
     """Runs episodes in ``workers`` spawned processes, or inline for one worker."""
 
     def __init__(self, job: DemoJob) -> None:
-        args = (job.obs_mode, job.render_backend, job.image_size, job.noise)
+        args = (job.obs_mode, job.render_backend, job.image_size, job.noise, job.robot_mesh_keep)
         self.pool = None
         if job.workers > 1:
             self.pool = ProcessPoolExecutor(
@@ -162,7 +170,7 @@ def _candidate_seeds(job: DemoJob, done: set[int]) -> Iterator[int]:
 
 
 def _run_skill(job: DemoJob, runner: _Runner, skill: str) -> _SkillState:
-    info = env_info(skill, job.obs_mode, job.render_backend, job.image_size)
+    info = env_info(skill, job.obs_mode, job.render_backend, job.image_size, job.robot_mesh_keep)
     progress_path = job.out / f"{skill}.progress.json"
     # commit_every is handled here (commit, then record the failures): never by the writer itself.
     with MSHABTrajectoryWriter(job.out / f"{skill}.h5", info, commit_every=2**62) as writer:

@@ -44,12 +44,18 @@ class EpisodeRecord:
 
 
 def env_info(
-    env_id: str, obs_mode: str = "rgb", render_backend: str = "cpu", image_size: int | None = None
+    env_id: str,
+    obs_mode: str = "rgb",
+    render_backend: str = "cpu",
+    image_size: int | None = None,
+    robot_mesh_keep: float | None = None,
 ) -> dict[str, Any]:
     """The json ``env_info`` of a MiniHAB trajectory file (ManiSkill's keys).
 
     ``env_kwargs`` are exactly what :func:`make_recording_env` passes to ``gym.make``, so
-    ``gym.make(env_id, **env_kwargs)`` then ``reset(seed=episode_seed)`` replays an episode.
+    ``gym.make(env_id, **env_kwargs)`` then ``reset(seed=episode_seed)`` replays an episode
+    (with ``robot_mesh_keep``, recorded beside them, the recorded images came from decimated robot
+    meshes: ``make_env(..., robot_mesh_keep=...)`` renders them again; the states are the same).
     """
     skill = SKILLS[env_id]
     kwargs: dict[str, Any] = {
@@ -62,16 +68,23 @@ def env_info(
     }
     if image_size is not None:
         kwargs["sensor_configs"] = {"width": int(image_size), "height": int(image_size)}
-    return {
+    info = {
         "env_id": env_id,
         "env_kwargs": kwargs,
         "max_episode_steps": MAX_EPISODE_STEPS,
         "instruction": skill.instruction,
     }
+    if robot_mesh_keep is not None:
+        info["robot_mesh_keep"] = float(robot_mesh_keep)
+    return info
 
 
 def make_recording_env(
-    env_id: str, obs_mode: str = "rgb", render_backend: str = "cpu", image_size: int | None = None
+    env_id: str,
+    obs_mode: str = "rgb",
+    render_backend: str = "cpu",
+    image_size: int | None = None,
+    robot_mesh_keep: float | None = None,
 ) -> ManiSkillEnv:
     """The env whose episodes :func:`env_info` describes (CPU simulation, one env)."""
     from ..factory import make_env
@@ -83,6 +96,7 @@ def make_recording_env(
         render_backend=render_backend,
         reward_mode="normalized_dense",
         image_size=image_size,
+        robot_mesh_keep=robot_mesh_keep if obs_mode != "state" else None,
     )
 
 

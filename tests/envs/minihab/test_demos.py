@@ -165,3 +165,31 @@ def test_articulated_skills_write_demos_that_read_back(tmp_path) -> None:
         assert episode.success[-1] and not episode.fail.any()
         assert episode.images["fetch_head"].shape[1:] == (64, 64, 3)
         assert ("open" if "Open" in skill else "close") in episode.instruction
+
+
+@pytest.mark.sim
+@pytest.mark.render
+@pytest.mark.slow
+def test_demos_with_decimated_robot_meshes_differ_only_in_the_pictures(tmp_path) -> None:
+    skill = "MiniHAB-CloseDrawer-v0"
+    episodes = {}
+    for name, keep in (("orig", None), ("lod", 0.25)):
+        job = DemoJob(
+            skills=(skill,),
+            episodes_per_skill=1,
+            seed=3,
+            out=tmp_path / name,
+            image_size=64,
+            progress=False,
+            robot_mesh_keep=keep,
+        )
+        generate_demos(job)
+        info = json.loads((tmp_path / name / f"{skill}.json").read_text())["env_info"]
+        assert info.get("robot_mesh_keep") == keep
+        with MSHABReader(tmp_path / name / f"{skill}.h5", cameras=("fetch_head",)) as r:
+            (episodes[name],) = list(r)
+    a, b = episodes["orig"], episodes["lod"]
+    np.testing.assert_array_equal(a.action, b.action)  # the same demonstrator decisions
+    np.testing.assert_array_equal(a.state, b.state)  # and the same simulation
+    diff = np.abs(a.images["fetch_head"].astype(float) - b.images["fetch_head"].astype(float))
+    assert 0 < diff.mean() < 20
