@@ -57,6 +57,8 @@ class EnvFactory:
     coach: bool = False
     info_keys: tuple[tuple[str, torch.dtype], ...] | None = None
     """The ``("info", ...)`` entries as ``(name, dtype)`` pairs (null: the skill's own)."""
+    robot_mesh_keep: float | None = None
+    """Render the robot from decimated meshes (:func:`mopa_rl.envs.make_env`); null: original."""
 
     def __call__(self) -> Any:
         from torchrl.envs import Compose, InitTracker, TransformedEnv
@@ -71,6 +73,7 @@ class EnvFactory:
             seed=self.seed,
             seed_range=(ONLINE_SEEDS.start, ONLINE_SEEDS.stop),
             info_keys=None if self.info_keys is None else dict(self.info_keys),
+            robot_mesh_keep=self.robot_mesh_keep if self.obs_mode != "state" else None,
         )
         transforms = [InitTracker()]
         if self.label:
@@ -125,6 +128,7 @@ def make_collector(
     ray_address: str | None = None,
     coach: bool = False,
     workers: int | None = None,
+    robot_mesh_keep: float | None = None,
 ) -> Any:
     """A collector yielding batches of ``episodes`` complete trajectories, forever.
 
@@ -145,6 +149,7 @@ def make_collector(
             several plays them in turn, episode by episode. ``None``: :func:`default_workers`
             (one per usable core, at most one per slot); with ``kind="ray"`` one per slot (the
             cluster's cores are not this machine's).
+        robot_mesh_keep: render the robot from decimated meshes (about 2x cheaper cameras).
     """
     if kind in ("sync", "async"):
         # Spawned workers receive the policy's storages; the default file-descriptor strategy
@@ -162,6 +167,7 @@ def make_collector(
         label=label,
         coach=coach,
         single=kind == "single",
+        robot_mesh_keep=robot_mesh_keep,
     )
     if kind == "ray":
         return _ray_collector(factories, policy, episodes, frames_per_batch, ray_address)
@@ -194,6 +200,7 @@ def worker_factories(
     label: bool = True,
     coach: bool = False,
     single: bool = False,
+    robot_mesh_keep: float | None = None,
 ) -> list[WorkerEnvFactory]:
     """One env factory per worker process: the ``skills x workers_per_skill`` slots dealt round
     robin (worker ``w`` gets slots ``w, w + workers, ...``), each slot with its own episode seed
@@ -213,6 +220,7 @@ def worker_factories(
             label,
             coach=coach,
             info_keys=info_keys,
+            robot_mesh_keep=robot_mesh_keep,
         )
         for i in range(workers_per_skill)
         for j, skill in enumerate(skills)

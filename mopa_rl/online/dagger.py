@@ -109,6 +109,9 @@ class DaggerConfig:
     eval_episodes: int = 5
     eval_workers: int = 1
     max_steps: int = 200
+    robot_mesh_keep: float | None = None
+    """Collect and evaluate with the robot rendered from decimated meshes (0.25: about 2x
+    cheaper cameras; :mod:`mopa_rl.envs.robot_lod`); null: the original meshes."""
     seed: int = 0
     data_dir: str | None = None
     """Demo folder (null: the imitation run's ``data.dir``)."""
@@ -355,6 +358,7 @@ class DaggerRun:
             ray_address=self.cfg.ray_address,
             coach=self.cfg.coach,
             workers=self.cfg.workers,
+            robot_mesh_keep=self.cfg.robot_mesh_keep,
         )
         # One iterator for the whole run: a collector's trajectory iterator does not restart.
         self.batches = iter(collector)
@@ -449,6 +453,9 @@ class DaggerRun:
             max_steps=cfg.max_steps,
             out_dir=self.out / f"iter_{k}",
             name=f"iter_{k}",
+            env_kwargs=(
+                None if cfg.robot_mesh_keep is None else {"robot_mesh_keep": cfg.robot_mesh_keep}
+            ),
         )
         print(f"[dagger] iteration {k} evaluation: suite mean {report.mean:.1f}%", flush=True)
         return report.to_dict()

@@ -179,3 +179,21 @@ def test_ray_collector_with_two_local_workers_syncs_weights() -> None:
                 later.extend(split_trajectories(next(batches)))
     finally:
         collector.shutdown()
+
+
+@pytest.mark.sim
+@pytest.mark.render
+def test_collector_slots_render_the_robot_from_decimated_meshes_when_asked() -> None:
+    skills = ["MiniHAB-PickApple-v0", "MiniHAB-OpenDrawer-v0"]
+    plain = {s.robot_mesh_keep for w in worker_factories(skills) for s in w.slots}
+    lod = {
+        s.robot_mesh_keep for w in worker_factories(skills, robot_mesh_keep=0.25) for s in w.slots
+    }
+    assert plain == {None} and lod == {0.25}
+    (worker, *_) = worker_factories(skills, robot_mesh_keep=0.25, obs_mode="rgb", label=False)
+    env = worker.slots[0]()
+    try:
+        agent = type(env.base_env.gym_env.unwrapped.agent)
+        assert "robot_lod" in agent.urdf_path  # the decimated copy, not ManiSkill's own URDF
+    finally:
+        env.close()
