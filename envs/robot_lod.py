@@ -21,6 +21,7 @@ ManiSkill ships in its package.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 import shutil
@@ -249,11 +250,22 @@ def _build(src_urdf: Path, src_srdf: Path, out: Path, keep: float) -> None:
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
 
 
+class _QuietLODWarning(logging.Filter):
+    """Drops ManiSkill's "<class ...FetchMeshLOD...> is not in the task's list of supported robots"
+    warning, printed at every env build: the class is Fetch with other visual meshes."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        return not ("FetchMeshLOD" in message and "supported robots" in message)
+
+
 @cache
 def lod_agent(robot: str = "fetch", keep: float = 0.1) -> type:
     """The ManiSkill agent class of ``robot`` rendered from :func:`lod_urdf` meshes (same uid,
     controllers, cameras and collision geometry); pass it to ``gym.make`` as ``robot_uids``."""
+    from mani_skill import logger
     from mani_skill.agents.robots.fetch.fetch import Fetch
 
     urdf = lod_urdf(robot, keep)
+    logger.addFilter(_QuietLODWarning())
     return type(f"FetchMeshLOD{round(keep * 1000):03d}", (Fetch,), {"urdf_path": str(urdf)})

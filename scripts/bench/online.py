@@ -54,6 +54,8 @@ class BenchOnlineConfig:
     """(3): episodes per measurement of the evaluation loop (0: skip)."""
     n_exec: list[int] = field(default_factory=lambda: [2])
     """(3): actions executed per chunk."""
+    robot_mesh_keep: float | None = None
+    """(3): also time cameras on demand with the robot rendered from decimated meshes."""
     out: str = "bench_out/online"
 
 
@@ -186,7 +188,16 @@ def _eval_loop(cfg: BenchOnlineConfig) -> list[dict[str, Any]]:
                     specs, policy, max_steps=cfg.max_steps, n_exec=n_exec, render_on_demand=lazy
                 )
                 fps[lazy] = sum(r.steps for r in res) / (time.perf_counter() - t0)
-            rows.append({"n_exec": n_exec, "every_step": fps[False], "on_demand": fps[True]})
+            row = {"n_exec": n_exec, "every_step": fps[False], "on_demand": fps[True]}
+            if cfg.robot_mesh_keep is not None:
+                lod = {"robot_mesh_keep": cfg.robot_mesh_keep}
+                run_episodes(specs[:1], policy, max_steps=5, env_kwargs=lod)  # its warm-up
+                t0 = time.perf_counter()
+                res = run_episodes(
+                    specs, policy, max_steps=cfg.max_steps, n_exec=n_exec, env_kwargs=lod
+                )
+                row["on_demand_lod"] = sum(r.steps for r in res) / (time.perf_counter() - t0)
+            rows.append(row)
             print(
                 f"[bench_online] eval n_exec={n_exec}: every step {fps[False]:.1f}, on demand "
                 f"{fps[True]:.1f} frames/s ({fps[True] / fps[False]:.2f}x)",
@@ -240,14 +251,22 @@ def _eval_report(bench: BenchOnlineConfig, out: Path) -> None:
         f"Evaluation loop, MoPA ({bench.checkpoint or 'tiny, random init'}), {bench.skill}, "
         f"{bench.eval_episodes} held-out episodes of at most {bench.max_steps} steps, one process:",
         "",
-        "| n_exec | cameras every step (frames/s) | cameras on demand (frames/s) | speed-up |",
-        "|---|---|---|---|",
+        "| n_exec | cameras every step (frames/s) | cameras on demand (frames/s) | speed-up |"
+        + (
+            " on demand + robot meshes decimated (frames/s) | speed-up |"
+            if bench.robot_mesh_keep
+            else ""
+        ),
+        "|---|---|---|---|" + ("---|---|" if bench.robot_mesh_keep else ""),
     ]
-    lines += [
-        f"| {r['n_exec']} | {r['every_step']:.1f} | {r['on_demand']:.1f} | "
-        f"{r['on_demand'] / r['every_step']:.2f}x |"
-        for r in rows
-    ]
+    for r in rows:
+        line = (
+            f"| {r['n_exec']} | {r['every_step']:.1f} | {r['on_demand']:.1f} | "
+            f"{r['on_demand'] / r['every_step']:.2f}x |"
+        )
+        if "on_demand_lod" in r:
+            line += f" {r['on_demand_lod']:.1f} | {r['on_demand_lod'] / r['every_step']:.2f}x |"
+        lines.append(line)
     text = "\n".join(lines)
     print(text)
     (out / "bench_eval.md").write_text(text + "\n")

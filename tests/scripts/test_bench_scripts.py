@@ -68,11 +68,13 @@ def test_bench_online_evaluation_loop_smoke(tmp_path: Path) -> None:
         "eval_episodes=1",
         "max_steps=4",
         "n_exec=[2]",
+        "robot_mesh_keep=0.25",
         f"out={out}",
     )
     (row,) = json.loads((out / "bench_eval.json").read_text())
     assert row["n_exec"] == 2 and row["every_step"] > 0 and row["on_demand"] > 0
-    assert (out / "bench_eval.md").is_file()
+    assert row["on_demand_lod"] > 0
+    assert "decimated" in (out / "bench_eval.md").read_text()
 
 
 @pytest.mark.sim
