@@ -34,6 +34,8 @@ class BenchMiniHABConfig:
     demo_episodes_per_skill: int = 2
     """Successful RGB episodes per skill in each throughput measurement."""
     workers: list[int] = field(default_factory=lambda: [1, 2])
+    robot_mesh_keep: list[Any] = field(default_factory=lambda: [None])
+    """(2): robot mesh settings to time (null: original meshes; 0.25: decimated)."""
     parts: list[str] = field(default_factory=lambda: ["success", "throughput"])
     """Which measurements to run: success, throughput."""
     out: str = "bench_out/minihab"
@@ -74,8 +76,9 @@ def _throughput_table(cfg: BenchMiniHABConfig, out: Path) -> tuple[str, list[dic
     from mopa_rl.envs.minihab.demo_generation import DemoJob, generate_demos
 
     rows = []
-    for workers in cfg.workers:
-        folder = out / f"demos_w{workers}"
+    keeps = [None if k in (None, "null") else float(k) for k in cfg.robot_mesh_keep]
+    for keep, workers in ((k, w) for k in keeps for w in cfg.workers):
+        folder = out / f"demos_w{workers}_keep{keep}"
         shutil.rmtree(folder, ignore_errors=True)
         job = DemoJob(
             skills=suite_skills(cfg.suite),
@@ -85,19 +88,34 @@ def _throughput_table(cfg: BenchMiniHABConfig, out: Path) -> tuple[str, list[dic
             workers=workers,
             render_backend=resolve_backends("cpu", "auto", 1)[1],
             progress=False,
+            robot_mesh_keep=keep,
         )
         t0 = time.perf_counter()
         summary = generate_demos(job)
         wall = time.perf_counter() - t0
         done = sum(summary[s]["successful"] for s in job.skills)
         rows.append(
-            {"workers": workers, "episodes": done, "seconds": wall, "per_minute": 60 * done / wall}
+            {
+                "workers": workers,
+                "robot_mesh_keep": keep,
+                "episodes": done,
+                "seconds": wall,
+                "per_minute": 60 * done / wall,
+            }
         )
-        print(f"[bench_minihab] {workers} worker(s): {done} episodes in {wall:.0f} s", flush=True)
+        print(
+            f"[bench_minihab] {workers} worker(s), robot meshes {keep or 'original'}: {done} "
+            f"episodes in {wall:.0f} s",
+            flush=True,
+        )
         shutil.rmtree(folder, ignore_errors=True)
-    lines = ["| workers | successful episodes | wall s | episodes / min |", "|---|---|---|---|"]
+    lines = [
+        "| robot meshes | workers | successful episodes | wall s | episodes / min |",
+        "|---|---|---|---|---|",
+    ]
     lines += [
-        f"| {r['workers']} | {r['episodes']} | {r['seconds']:.0f} | {r['per_minute']:.1f} |"
+        f"| {r['robot_mesh_keep'] or 'original'} | {r['workers']} | {r['episodes']} | "
+        f"{r['seconds']:.0f} | {r['per_minute']:.1f} |"
         for r in rows
     ]
     return "\n".join(lines), rows
