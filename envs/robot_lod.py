@@ -1,13 +1,14 @@
 """Cheaper rendering: the robot's visual meshes decimated once, cached in the asset folder.
 
 On a CPU (lavapipe), most of a camera frame is vertex work, not pixels: Fetch's visual meshes
-hold about 134k triangles, and MiniHAB's two 128 px cameras cost about 40 ms per frame with them
+hold 128k triangles, and MiniHAB's two 128 px cameras cost about 40 ms per frame with them
 and about 7.5 ms with the robot hidden (``docs/results.md``). Rendering the robot from meshes
 with a fraction ``keep`` of their triangles is the lever.
 
 :func:`lod_urdf` writes, once per ``keep``, a copy of the robot's URDF whose ``<visual>`` meshes are
 decimated (quadric edge collapse, ``fast_simplification``: the library behind trimesh's and
-PyVista's decimation), textures and UVs kept, into ``$MS_ASSET_DIR/mopa_rl/robot_lod/``; the
+PyVista's decimation; textures baked into flat colour regions, see :func:`decimate_mesh`), into
+``$MS_ASSET_DIR/mopa_rl/robot_lod/``; the
 collision meshes, joints, inertias and the SRDF are the original ones, so the simulation is
 unchanged and only the pictures differ. The folder is built under a temporary name and renamed
 into place, so an interrupted build leaves nothing half-written, and two processes building at
