@@ -86,3 +86,12 @@ def test_bad_checkpoint_arguments_name_the_path(tmp_path: Path) -> None:
     (step_dir(run, 5) / "model.safetensors").unlink()
     with pytest.raises(FileNotFoundError, match="not a complete checkpoint"):
         resolve(run)
+
+
+def test_from_pretrained_takes_an_old_run_and_its_ema_weights(tmp_path: Path) -> None:
+    from mopa_rl.models import FlowPolicy
+
+    run, raw, ema = _old_run(tmp_path / "run")
+    policy = StateMLPPolicy.from_pretrained(run)
+    assert isinstance(policy, StateMLPPolicy) and not policy.training and _same(policy, ema)
+    assert _same(FlowPolicy.from_pretrained(step_dir(run, 5), ema=False), raw)

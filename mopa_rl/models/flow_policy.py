@@ -7,6 +7,11 @@ joint vector field on the branches' normalized chunks ``(B, H, d_man)``, ``(B, H
 times ``tau (B,)``, returning both velocities in float32).
 :class:`~mopa_rl.objectives.CoupledFlowMatchingLoss`, the chunk executor, evaluation and DAgger
 only use this interface, so MoPA and the baselines train, act and are evaluated by the same code.
+
+Persistence: :meth:`FlowPolicy.save` writes a policy folder (:mod:`mopa_rl.models.checkpoint`);
+``save_pretrained`` / ``from_pretrained`` (``huggingface_hub.ModelHubMixin``) write the same folder
+plus a model card and, for MoPA, the backbone as a Qwen3-VL folder, and read policy folders,
+checkpoints and training runs (EMA weights by default), old ones included.
 """
 
 from __future__ import annotations
@@ -14,14 +19,16 @@ from __future__ import annotations
 from collections.abc import Mapping
 from functools import partial
 from pathlib import Path
+from typing import Any, Self
 
 import torch
+from huggingface_hub import ModelHubMixin, snapshot_download
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from mopa_rl.embodiment import Embodiment
 from mopa_rl.keys import ACTION_CHUNK_KEY, ACTION_KEY, STATE_KEY
-from mopa_rl.models.checkpoint import save_policy
+from mopa_rl.models.checkpoint import save_policy, save_pretrained_folder
 from mopa_rl.models.config import PolicyConfig
 from mopa_rl.models.euler import euler_sample
 from mopa_rl.normalization import Normalizer, NormStats
@@ -31,8 +38,33 @@ __all__ = ["NORM_STATE_KEY", "FlowPolicy"]
 #: The normalized state in the conditioning tensordict of :meth:`FlowPolicy.encode`.
 NORM_STATE_KEY = "state"
 
+#: ``save_pretrained``'s README.md (the hub mixin fills in ``card_data``).
+MODEL_CARD = """---
+{{ card_data }}
+---
 
-class FlowPolicy(TensorDictModuleBase):
+A [mopa-rl](https://MoPA-policy.github.io) flow-matching policy. Load it with mopa-rl installed:
+
+```python
+from mopa_rl.models import FlowPolicy
+
+policy = FlowPolicy.from_pretrained("path/or/repo-id")  # eval mode, EMA weights if any
+```
+
+`config.json` holds the policy config (`model_type`, architecture, embodiment), `model.safetensors`
+every weight and normalization statistic. A MoPA policy's `backbone/` is a standard Qwen3-VL folder:
+`transformers.Qwen3VLForConditionalGeneration.from_pretrained("<folder>/backbone")`.
+"""
+
+
+class FlowPolicy(
+    TensorDictModuleBase,
+    ModelHubMixin,
+    library_name="mopa-rl",
+    pipeline_tag="robotics",
+    tags=["flow-matching", "mobile-manipulation", "torchrl"],
+    model_card_template=MODEL_CARD,
+):
     """Base of the flow-matching policies (flow time: ``tau = 0`` noise, ``tau = 1`` data).
 
     Reads ``self.in_keys`` (set by the subclass); writes ``("vla_action", "chunk")`` ``(B, H, A)``
@@ -145,6 +177,52 @@ class FlowPolicy(TensorDictModuleBase):
         tokenizer files to directory ``path``; :func:`mopa_rl.models.load_policy` reads it back
         (:func:`mopa_rl.checkpoints.load_trained_policy` also takes training runs)."""
         save_policy(self, path)
+
+    def _save_pretrained(self, save_directory: Path) -> None:
+        """``save_pretrained``'s files: the policy folder, for MoPA with ``backbone/``."""
+        save_pretrained_folder(self, save_directory)
+
+    @classmethod
+    def _from_pretrained(
+        cls,
+        *,
+        model_id: str,
+        revision: str | None,
+        cache_dir: str | Path | None,
+        force_download: bool,
+        local_files_only: bool,
+        token: str | bool | None,
+        device: torch.device | str | None = None,
+        ema: bool = True,
+        **model_kwargs: Any,
+    ) -> Self:
+        """``from_pretrained(path_or_repo, device=None, ema=True)``: a local policy folder,
+        checkpoint or training run (:func:`mopa_rl.checkpoints.resolve`), else a hub repository
+        id (downloaded with ``snapshot_download``). Returns the policy in eval mode; raises
+        ``TypeError`` when the folder holds another class than ``cls``."""
+        from mopa_rl.checkpoints import load_trained_policy  # it imports this module
+
+        # The mixin copies config.json entries named like __init__ arguments ("embodiment")
+        # into the keyword arguments; the folder itself is the source of truth for them.
+        model_kwargs.pop("embodiment", None)
+        if model_kwargs:
+            raise TypeError(
+                f"{cls.__name__}.from_pretrained got unexpected arguments {sorted(model_kwargs)} "
+                "(accepted: device, ema and the hub download options)"
+            )
+        path = Path(model_id)
+        if not path.exists():
+            path = Path(
+                snapshot_download(
+                    model_id,
+                    revision=revision,
+                    cache_dir=cache_dir,
+                    force_download=force_download,
+                    local_files_only=local_files_only,
+                    token=token,
+                )
+            )
+        return load_trained_policy(path, ema=ema, device=device, expected=cls)  # type: ignore[return-value]
 
 
 def _check_stats(
