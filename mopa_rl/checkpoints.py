@@ -187,3 +187,6 @@ def load_trained_policy(
         weights = {k: v for k, v in averaged.items() if k != EMA_COUNT_KEY}
         policy.load_state_dict(weights, strict=True)  # load_state_dict keeps the device
     return policy.eval()
+
+
+FlowPolicy.folder_loader = load_trained_policy  # what FlowPolicy.from_pretrained opens folders with

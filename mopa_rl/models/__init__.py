@@ -8,6 +8,8 @@ decoder alone).
 Hydra users call :func:`register_configs` before composing ``configs/model/*.yaml``.
 """
 
+# mopa_rl.checkpoints (run layout, EMA weights) gives FlowPolicy.from_pretrained its folder loader.
+import mopa_rl.checkpoints  # noqa: F401
 from mopa_rl.models.checkpoint import save_policy
 from mopa_rl.models.chunking import make_chunk_executor
 from mopa_rl.models.config import (

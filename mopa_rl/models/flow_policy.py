@@ -16,10 +16,10 @@ checkpoints and training runs (EMA weights by default), old ones included.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from functools import partial
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, ClassVar, Self
 
 import torch
 from huggingface_hub import ModelHubMixin, snapshot_download
@@ -96,6 +96,12 @@ class FlowPolicy(
         #: Inference only: the starting noise is scaled by this (1: sample the learned
         #: distribution; 0: integrate the flow from its mean, a deterministic policy).
         self.noise_scale = 1.0
+
+    #: ``(folder, *, ema, device, expected) -> policy``: how ``from_pretrained`` opens a local
+    #: folder. :mod:`mopa_rl.checkpoints` sets it to its ``load_trained_policy`` (the run layout
+    #: and the concrete classes sit above this module: importing them here would be a cycle);
+    #: ``mopa_rl.models`` imports that module, so it is set whenever this class exists.
+    folder_loader: ClassVar[Callable[..., FlowPolicy] | None] = None
 
     # -- sizes --------------------------------------------------------------------------------
     @property
@@ -200,8 +206,6 @@ class FlowPolicy(
         checkpoint or training run (:func:`mopa_rl.checkpoints.resolve`), else a hub repository
         id (downloaded with ``snapshot_download``). Returns the policy in eval mode; raises
         ``TypeError`` when the folder holds another class than ``cls``."""
-        from mopa_rl.checkpoints import load_trained_policy  # it imports this module
-
         # The mixin copies config.json entries named like __init__ arguments ("embodiment")
         # into the keyword arguments; the folder itself is the source of truth for them.
         model_kwargs.pop("embodiment", None)
@@ -222,7 +226,9 @@ class FlowPolicy(
                     token=token,
                 )
             )
-        return load_trained_policy(path, ema=ema, device=device, expected=cls)  # type: ignore[return-value]
+        if FlowPolicy.folder_loader is None:
+            raise RuntimeError("mopa_rl.checkpoints was not imported (import mopa_rl.models)")
+        return FlowPolicy.folder_loader(path, ema=ema, device=device, expected=cls)  # type: ignore[return-value]
 
 
 def _check_stats(
