@@ -18,6 +18,7 @@ from mopa_rl.data.cache import (
     resolve_sources,
 )
 from mopa_rl.data.convert import STORAGE_DIR, ConvertSpec, convert_sources
+from mopa_rl.data.lerobot_format import lerobot_root
 from mopa_rl.data.metadata import DemoMetadata
 from mopa_rl.data.sampler import DemoSampler, SamplingMode
 from mopa_rl.data.storage import ShardedStorage
@@ -108,6 +109,27 @@ def make_demo_buffer(
         progress: show a progress bar while converting.
         on_progress: ``on_progress(frames_done, frames_total)`` after each converted episode.
     """
+    if (lerobot := lerobot_root(paths)) is not None:
+        # Imported here: it needs pyarrow (the optional `lerobot` extra) and imports this module.
+        from mopa_rl.data.lerobot_import import make_lerobot_buffer
+
+        return make_lerobot_buffer(
+            lerobot,
+            embodiment=embodiment,
+            cameras=cameras,
+            horizon=horizon,
+            cache_dir=cache_dir,
+            batch_size=batch_size,
+            sampling=sampling,
+            seed=seed,
+            prefetch=prefetch,
+            append_dir=append_dir,
+            append_shard_rows=append_shard_rows,
+            appended_fraction=appended_fraction,
+            stats_reservoir=stats_reservoir,
+            rebuild=rebuild,
+            progress=progress,
+        )
     sources = resolve_sources(paths)
     emb = get_embodiment(embodiment)
     spec = ConvertSpec(
