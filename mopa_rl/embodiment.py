@@ -7,6 +7,10 @@ entry (or which constant holds it still), which entries form each branch, which 
 (dropped from the proprioceptive state) and which cameras the policy sees. Another robot, e.g. a
 17-D two-arm base, is a new instance or a YAML file, not new code.
 
+A ManiSkill trajectory file names its robot (``env_info.env_kwargs.robot_uids``) and controller
+(each episode's ``control_mode``); :data:`CONTROLLER_EMBODIMENTS` maps that pair to an embodiment
+(Fetch, and ManiSkill's Panda with four controllers, as fixed-base arms with no mobility branch).
+
 This module imports no simulator: the data pipeline uses it to reduce recorded 13-D actions to the
 11-D whole-body action.
 """
@@ -20,7 +24,15 @@ from typing import Any
 
 import torch
 
-__all__ = ["FETCH", "Embodiment", "get_embodiment", "register_embodiment"]
+__all__ = [
+    "CONTROLLER_EMBODIMENTS",
+    "FETCH",
+    "PANDA_EMBODIMENTS",
+    "Embodiment",
+    "embodiment_for_controller",
+    "get_embodiment",
+    "register_embodiment",
+]
 
 
 @dataclass(frozen=True)
@@ -222,12 +234,75 @@ FETCH = Embodiment(
     cameras=("fetch_head", "fetch_hand"),
 )
 
-_REGISTRY: dict[str, Embodiment] = {"fetch": FETCH}
+
+def _fixed_arm(name: str, control_mode: str, entries: Sequence[str]) -> Embodiment:
+    """A fixed-base arm: the whole-body action is the native one, all in the manipulation branch
+    (no mobility branch, ``d_mob = 0``)."""
+    return Embodiment(
+        name=name,
+        action_names=tuple(entries),
+        manip_indices=tuple(range(len(entries))),
+        mobile_indices=(),
+        robot_action_names=tuple(entries),
+        robot_action_source=tuple(range(len(entries))),
+        control_mode=control_mode,
+    )
 
 
-def register_embodiment(embodiment: Embodiment) -> None:
-    """Make ``embodiment`` available to :func:`get_embodiment` under its name."""
+_PANDA_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+#: ManiSkill's Panda (``panda``, ``panda_wristcam``) per controller; entry names as
+#: ``envs.maniskill_env`` reads them from the controller (``arm[i]`` for end-effector deltas).
+PANDA_EMBODIMENTS: tuple[Embodiment, ...] = (
+    _fixed_arm("panda_joint_delta_pos", "pd_joint_delta_pos", (*_PANDA_JOINTS, "gripper[0]")),
+    _fixed_arm("panda_joint_pos", "pd_joint_pos", (*_PANDA_JOINTS, "gripper[0]")),
+    _fixed_arm(
+        "panda_ee_delta_pos", "pd_ee_delta_pos", (*(f"arm[{i}]" for i in range(3)), "gripper[0]")
+    ),
+    _fixed_arm(
+        "panda_ee_delta_pose",
+        "pd_ee_delta_pose",
+        (*(f"arm[{i}]" for i in range(6)), "gripper[0]"),
+    ),
+)
+
+_REGISTRY: dict[str, Embodiment] = {"fetch": FETCH, **{e.name: e for e in PANDA_EMBODIMENTS}}
+
+#: ``(robot uid, control mode) -> embodiment name``: how a ManiSkill trajectory file's
+#: ``env_info.env_kwargs.robot_uids`` and its episodes' ``control_mode`` pick the action layout
+#: (docs/formats.md section 4). Extend it with ``register_embodiment(emb, robots=(...))``.
+CONTROLLER_EMBODIMENTS: dict[tuple[str, str], str] = {
+    ("fetch", "pd_joint_delta_pos"): "fetch",
+    **{
+        (robot, e.control_mode): e.name
+        for e in PANDA_EMBODIMENTS
+        for robot in ("panda", "panda_wristcam")
+    },
+}
+
+
+def register_embodiment(embodiment: Embodiment, robots: Sequence[str] = ()) -> None:
+    """Make ``embodiment`` available to :func:`get_embodiment` under its name, and to
+    :func:`embodiment_for_controller` for each ManiSkill robot uid in ``robots`` with its
+    ``control_mode``."""
     _REGISTRY[embodiment.name] = embodiment
+    for robot in robots:
+        CONTROLLER_EMBODIMENTS[(robot, embodiment.control_mode)] = embodiment.name
+
+
+def embodiment_for_controller(robot: str, control_mode: str) -> Embodiment:
+    """The registered embodiment of ManiSkill robot ``robot`` driven by ``control_mode``.
+
+    Raises:
+        KeyError: no embodiment is registered for the pair; the message lists the known pairs.
+    """
+    name = CONTROLLER_EMBODIMENTS.get((robot, control_mode))
+    if name is None:
+        known = ", ".join(f"{r}/{c}" for r, c in sorted(CONTROLLER_EMBODIMENTS))
+        raise KeyError(
+            f"no embodiment for robot {robot!r} with control mode {control_mode!r} (known: {known}); "
+            "register one with mopa_rl.embodiment.register_embodiment(emb, robots=[...])"
+        )
+    return _REGISTRY[name]
 
 
 def get_embodiment(spec: str | Embodiment | Mapping[str, Any]) -> Embodiment:

@@ -30,8 +30,9 @@ from mopa_rl.data.schema import (
     EPISODE_ID_KEY,
     INSTRUCTION_ID_KEY,
     SKILL_ID_KEY,
-    STATE_DIM,
     STEP_INDEX_KEY,
+    StateLayout,
+    mshab_state_layout,
 )
 from mopa_rl.data.stats import StreamingStats
 from mopa_rl.embodiment import Embodiment
@@ -53,20 +54,32 @@ STORAGE_DIR = "storage"
 
 @dataclass(frozen=True)
 class ConvertSpec:
-    """How sources are converted; everything here is part of the cache key."""
+    """How sources are converted; everything here is part of the cache key.
+
+    ``state_layout`` ``None`` is MS-HAB's 42-D layout (kept out of the key, so the entries made
+    before generic files were read stay valid).
+    """
 
     cameras: tuple[str, ...]
     embodiment: Embodiment
     held_tolerance: float = 1e-4
     stats_reservoir: int = 131072
+    state_layout: StateLayout | None = None
+
+    @property
+    def state(self) -> StateLayout:
+        return self.state_layout or mshab_state_layout(len(self.embodiment.virtual_joints))
 
     def params(self) -> dict[str, Any]:
-        return {
+        params = {
             "cameras": list(self.cameras),
             "embodiment": self.embodiment.to_dict(),
             "held_tolerance": self.held_tolerance,
             "stats_reservoir": self.stats_reservoir,
         }
+        if self.state.name != "mshab":
+            params["state_layout"] = self.state.to_dict()
+        return params
 
 
 def episode_rows(
@@ -173,12 +186,12 @@ def convert_sources(
     ``num_workers`` processes decode the h5 files (0: this process). ``on_episode(frames_done,
     frames_total)`` is called after each episode (progress reporting).
     """
-    scans = scan_sources(sources, spec.cameras, spec.embodiment)
+    scans = scan_sources(sources, spec.cameras, spec.embodiment, spec.state)
     total = sum(scan.frames for scan in scans)
     storage = LazyMemmapStorage(total, scratch_dir=out_dir / STORAGE_DIR)
     tables, episodes = _Tables(), EpisodeTable()
     stats = {
-        "state": StreamingStats(STATE_DIM, reservoir_size=spec.stats_reservoir),
+        "state": StreamingStats(spec.state.dim, reservoir_size=spec.stats_reservoir),
         "action": StreamingStats(
             spec.embodiment.action_dim, reservoir_size=spec.stats_reservoir, seed=1
         ),
@@ -193,6 +206,7 @@ def convert_sources(
         held_tolerance=spec.held_tolerance,
         num_workers=num_workers,
         scratch=out_dir,
+        state_layout=spec.state,
     )
     for s, ep in stream:
         if ep.head_deviation > spec.held_tolerance:
@@ -239,7 +253,8 @@ def convert_sources(
         instructions=tables.instructions,
         cameras=tuple(spec.cameras),
         image_hw=scans[0].image_hw,
-        state_dim=STATE_DIM,
+        state_dim=spec.state.dim,
+        state_layout=spec.state.to_dict(),
         action_dim=spec.embodiment.action_dim,
         embodiment=spec.embodiment.name,
         episodes=episodes,

@@ -21,6 +21,7 @@ import numpy as np
 
 from mopa_rl.data.errors import DemoFormatError
 from mopa_rl.data.mshab_reader import Episode, MSHABReader
+from mopa_rl.data.schema import StateLayout
 from mopa_rl.embodiment import Embodiment
 
 __all__ = ["SourceScan", "scan_sources", "stream_episodes"]
@@ -39,12 +40,21 @@ class SourceScan:
 
 
 def scan_sources(
-    sources: Sequence[Path], cameras: Sequence[str], embodiment: Embodiment
+    sources: Sequence[Path],
+    cameras: Sequence[str],
+    embodiment: Embodiment,
+    state_layout: StateLayout | None = None,
 ) -> list[SourceScan]:
     """Validate every file's layout (h5 metadata only); raises on the first problem."""
     scans: list[SourceScan] = []
     for path in sources:
-        with MSHABReader(path, cameras=cameras, embodiment=embodiment, warn_held=False) as r:
+        with MSHABReader(
+            path,
+            cameras=cameras,
+            embodiment=embodiment,
+            warn_held=False,
+            state_layout=state_layout,
+        ) as r:
             if scans and r.image_hw != scans[0].image_hw:
                 raise DemoFormatError(
                     path,
@@ -78,6 +88,7 @@ def _read_in_worker(
     cameras: tuple[str, ...],
     embodiment: Embodiment,
     held_tolerance: float,
+    state_layout: StateLayout | None = None,
 ) -> Episode:
     reader = _WORKER_READERS.get(path)
     if reader is None:
@@ -87,6 +98,7 @@ def _read_in_worker(
             embodiment=embodiment,
             held_tolerance=held_tolerance,
             warn_held=False,
+            state_layout=state_layout,
         )
         _WORKER_READERS[path] = reader
     slot_file, shape = slots
@@ -100,11 +112,20 @@ def _read_in_worker(
 
 
 def _serial(
-    scans: Sequence[SourceScan], cameras: Sequence[str], embodiment: Embodiment, tol: float
+    scans: Sequence[SourceScan],
+    cameras: Sequence[str],
+    embodiment: Embodiment,
+    tol: float,
+    state_layout: StateLayout | None,
 ) -> Iterator[tuple[int, Episode]]:
     for s, scan in enumerate(scans):
         with MSHABReader(
-            scan.path, cameras=cameras, embodiment=embodiment, held_tolerance=tol, warn_held=False
+            scan.path,
+            cameras=cameras,
+            embodiment=embodiment,
+            held_tolerance=tol,
+            warn_held=False,
+            state_layout=state_layout,
         ) as reader:
             for i in range(len(reader)):
                 yield s, reader.read(i)
@@ -118,6 +139,7 @@ def stream_episodes(
     held_tolerance: float,
     num_workers: int = 0,
     scratch: Path | None = None,
+    state_layout: StateLayout | None = None,
 ) -> Iterator[tuple[int, Episode]]:
     """``(source index, episode)`` for every episode of every source, in order.
 
@@ -127,7 +149,7 @@ def stream_episodes(
     if num_workers < 0:
         raise ValueError(f"num_workers must be >= 0, got {num_workers}")
     if num_workers == 0 or not cameras:  # decoding images is what the workers are for
-        yield from _serial(scans, cameras, embodiment, held_tolerance)
+        yield from _serial(scans, cameras, embodiment, held_tolerance, state_layout)
         return
     if scratch is None:
         raise ValueError("stream_episodes needs a scratch folder when num_workers > 0")
@@ -160,6 +182,7 @@ def stream_episodes(
                         tuple(cameras),
                         embodiment,
                         held_tolerance,
+                        state_layout,
                     )
                     pending.append((s, slot, pool.submit(_read_in_worker, *args)))
                 s, slot, future = pending.popleft()

@@ -1,4 +1,4 @@
-"""Building demo buffers: convert MS-HAB sources once (cached), then open them zero-copy."""
+"""Building demo buffers: convert ManiSkill / MS-HAB sources once (cached), then open them zero-copy."""
 
 from __future__ import annotations
 
@@ -21,8 +21,10 @@ from mopa_rl.data.convert import STORAGE_DIR, ConvertSpec, convert_sources
 from mopa_rl.data.lerobot_format import lerobot_root
 from mopa_rl.data.metadata import DemoMetadata
 from mopa_rl.data.sampler import DemoSampler, SamplingMode
+from mopa_rl.data.schema import StateLayout
+from mopa_rl.data.source_layout import resolve_source_layout
 from mopa_rl.data.storage import ShardedStorage
-from mopa_rl.embodiment import Embodiment, get_embodiment
+from mopa_rl.embodiment import Embodiment
 
 __all__ = ["make_demo_buffer", "open_demo_buffer"]
 
@@ -77,7 +79,8 @@ def make_demo_buffer(
     append_dir: str | Path | None = None,
     append_shard_rows: int = 50_000,
     appended_fraction: float = 0.0,
-    embodiment: str | Embodiment = "fetch",
+    embodiment: str | Embodiment = "auto",
+    state_layout: str | StateLayout = "auto",
     held_tolerance: float = 1e-4,
     stats_reservoir: int = 131072,
     rebuild: bool = False,
@@ -85,15 +88,18 @@ def make_demo_buffer(
     progress: bool = True,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> DemoReplayBuffer:
-    """Demo buffer over MS-HAB trajectory files, converted once and cached.
+    """Demo buffer over ManiSkill trajectory files (MS-HAB's, MiniHAB's, any ``RecordEpisode``
+    output with observations), converted once and cached.
 
     Args:
         paths: ``.h5`` files or folders of them (a suite: one file per skill); json sidecars needed.
+            Every file must resolve to the same embodiment and state layout.
         horizon: chunk length ``H``.
         cache_dir: where converted buffers live (default ``$MOPA_RL_DATA_CACHE`` or
             ``~/.cache/mopa_rl/demos``); the entry's key covers the sources and the conversion.
         batch_size: rows per ``sample()``.
-        cameras: cameras to store (default: the embodiment's, Fetch: head and hand).
+        cameras: cameras to store (default: none for files without images, else the
+            embodiment's, Fetch: head and hand, or every camera with ``rgb`` in the first file).
         sampling: ``"uniform"`` over steps or ``"skill_balanced"``.
         seed: seeds the buffer's generator (use a different seed per DDP rank).
         prefetch: 1 samples the next batch in a background thread (0 or 1: order stays exact).
@@ -101,7 +107,12 @@ def make_demo_buffer(
             reopening it restores them.
         append_shard_rows: capacity of each append shard.
         appended_fraction: share of each batch drawn from appended rows (see :class:`DemoSampler`).
-        embodiment: maps native actions to whole-body ones (registry name or instance).
+        embodiment: maps native actions to whole-body ones: ``"auto"`` (the files' robot and
+            control mode, :data:`mopa_rl.embodiment.CONTROLLER_EMBODIMENTS`), a registry name or
+            an instance.
+        state_layout: the datasets that make the state: ``"auto"`` (MS-HAB's 42-D layout when the
+            files have its keys, else ManiSkill's flat ``obs`` or every ``obs/agent`` and
+            ``obs/extra`` leaf; :mod:`mopa_rl.data.source_layout`), ``"mshab"`` or a layout.
         held_tolerance: largest held (head) action accepted without a warning.
         stats_reservoir: reservoir size for the percentile estimates (:mod:`mopa_rl.data.stats`).
         rebuild: convert even if a valid cache entry exists.
@@ -131,9 +142,18 @@ def make_demo_buffer(
             progress=progress,
         )
     sources = resolve_sources(paths)
-    emb = get_embodiment(embodiment)
+    layout = resolve_source_layout(sources, embodiment, state_layout)
+    emb = layout.embodiment
+    if cameras is None:
+        # None in a state-only file; else the embodiment's (MS-HAB: head and hand; the scan names
+        # a missing one), or for an embodiment without cameras the file's ("base_camera").
+        cameras = (emb.cameras or layout.cameras) if layout.cameras else ()
     spec = ConvertSpec(
-        emb.cameras if cameras is None else tuple(cameras), emb, held_tolerance, stats_reservoir
+        tuple(cameras),
+        emb,
+        held_tolerance,
+        stats_reservoir,
+        None if layout.state.name == "mshab" else layout.state,
     )
     fingerprints = [fingerprint(p) for p in sources]
     key = cache_key(fingerprints, spec.params())

@@ -100,6 +100,8 @@ class DemoMetadata:
         episodes: the :class:`EpisodeTable`.
         norm_stats: ``{"state": NormStats, "action": NormStats}`` over the converted demonstrations.
         num_frames: number of converted rows.
+        state_layout: the datasets of the state, in order (:meth:`StateLayout.to_dict`; ``None``
+            in entries converted before it was recorded: MS-HAB's 42-D layout).
         built: whether this process converted the sources (False: reused from the cache).
     """
 
@@ -118,6 +120,7 @@ class DemoMetadata:
     num_frames: int
     held_action_warnings: list[str] = field(default_factory=list)
     built: bool = False
+    state_layout: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -133,6 +136,7 @@ class DemoMetadata:
             "episodes": self.episodes.to_json(),
             "num_frames": self.num_frames,
             "held_action_warnings": self.held_action_warnings,
+            "state_layout": self.state_layout,
         }
 
     def save(self, folder: Path, *, format_version: int) -> None:
@@ -161,4 +165,5 @@ class DemoMetadata:
             norm_stats=NormStats.load_json(folder / "norm_stats.json"),
             num_frames=int(data["num_frames"]),
             held_action_warnings=list(data.get("held_action_warnings", [])),
+            state_layout=data.get("state_layout"),
         )

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from mopa_rl.data.errors import DemoFormatError, HeldActionWarning
-from mopa_rl.data.schema import STATE_DIM, STATE_FIELDS, StateField
+from mopa_rl.data.schema import StateBlock, StateLayout, mshab_state_layout
 from mopa_rl.data.skills import instruction_from_skill, skill_name
 from mopa_rl.embodiment import FETCH, Embodiment
 
@@ -53,9 +53,10 @@ class Episode:
 
     Attributes:
         images: camera -> RGB ``uint8 (T + 1, H, W, 3)``.
-        state: ``float32 (T + 1, 42)`` composed in :data:`~mopa_rl.data.schema.STATE_FIELDS` order.
-        robot_action: the recorded native actions ``float32 (T, 13)``.
-        action: the whole-body actions ``float32 (T, 11)`` (held entries dropped).
+        state: ``float32 (T + 1, D_s)`` composed in the reader's
+            :class:`~mopa_rl.data.schema.StateLayout` order (MS-HAB: 42-D).
+        robot_action: the recorded native actions ``float32 (T, A)`` (Fetch: 13).
+        action: the whole-body actions ``float32 (T, D_a)`` (Fetch: 11; held entries dropped).
         terminated, truncated, success, fail: ``bool (T,)``.
         head_deviation: the largest ``|a - fill|`` over held entries (Fetch's head) in the episode.
     """
@@ -114,6 +115,8 @@ class MSHABReader:
         path: the ``.h5`` file; its json sidecar is the same path with ``.json``.
         cameras: cameras to read (default: the embodiment's).
         embodiment: maps 13-D native actions to the whole-body action and names virtual joints.
+        state_layout: the datasets that make the state (default: MS-HAB's 42-D layout;
+            :func:`mopa_rl.data.source_layout.resolve_source_layout` derives one from a file).
         held_tolerance: largest ``|held entry|`` (Fetch's head) accepted silently.
         warn_held: warn (:class:`HeldActionWarning`) per trajectory whose held entries exceed it.
 
@@ -130,8 +133,10 @@ class MSHABReader:
         embodiment: Embodiment = FETCH,
         held_tolerance: float = 1e-4,
         warn_held: bool = True,
+        state_layout: StateLayout | None = None,
     ) -> None:
         self.path = Path(path)
+        self.state_layout = state_layout or mshab_state_layout(len(embodiment.virtual_joints))
         self.json_path = self.path.with_suffix(".json")
         self.cameras = tuple(cameras if cameras is not None else embodiment.cameras)
         self.embodiment = embodiment
@@ -231,8 +236,22 @@ class MSHABReader:
     def _scan_traj(self, traj: str, rec: dict[str, Any]) -> TrajectoryInfo:
         if not isinstance(self._h5[traj], h5py.Group):
             raise self._error("expected a group", traj)
+        if self._h5[traj].get("actions") is None:
+            raise self._error(
+                "no recorded actions: a demo buffer needs the actions (T, A) the policy learns",
+                traj,
+                "actions",
+            )
         actions = self._dataset(traj, "actions")
-        self._check(traj, "actions", actions, (None, self.embodiment.robot_action_dim), _FLOAT)
+        emb = self.embodiment
+        if actions.ndim != 2 or actions.shape[1] != emb.robot_action_dim:
+            raise self._error(
+                f"expected shape (T, {emb.robot_action_dim}) for embodiment {emb.name!r} "
+                f"(control mode {emb.control_mode!r}), got {actions.shape}",
+                traj,
+                "actions",
+            )
+        self._check(traj, "actions", actions, (None, emb.robot_action_dim), _FLOAT)
         t = actions.shape[0]
         if t < 1:
             raise self._error("no actions (T = 0)", traj, "actions")
@@ -244,8 +263,8 @@ class MSHABReader:
                 traj=traj,
                 key="elapsed_steps",
             )
-        for f in STATE_FIELDS:
-            self._scan_state_field(traj, f, t)
+        for block in self.state_layout.blocks:
+            self._scan_state_block(traj, block, t)
         for cam in self.cameras:
             self._scan_camera(traj, cam, t)
         for flag in _FLAGS:
@@ -254,20 +273,18 @@ class MSHABReader:
                 self._check(traj, flag, ds, (t,), _FLAG_KINDS)
         return TrajectoryInfo(traj, rec["episode_id"], t, rec)
 
-    def _scan_state_field(self, traj: str, f: StateField, t: int) -> None:
-        ds = self._dataset(traj, f.key)
-        if f.group == "agent":
-            allowed = (f.dim, f.dim + len(self.embodiment.virtual_joints))
-            if ds.ndim != 2 or ds.shape[0] != t + 1 or ds.shape[1] not in allowed:
-                raise self._error(
-                    f"expected shape ({t + 1}, one of {allowed}), got {ds.shape}", traj, f.key
-                )
-            if ds.dtype.kind != _FLOAT:
-                raise self._error(f"expected a float dtype, got {ds.dtype}", traj, f.key)
-        elif f.dim == 1 and ds.ndim == 1:
-            self._check(traj, f.key, ds, (t + 1,), _FLOAT + _FLAG_KINDS)
-        else:
-            self._check(traj, f.key, ds, (t + 1, f.dim), _FLOAT + _FLAG_KINDS)
+    def _scan_state_block(self, traj: str, block: StateBlock, t: int) -> None:
+        ds = self._dataset(traj, block.key)
+        width = int(np.prod(ds.shape[1:], dtype=np.int64)) if ds.ndim > 1 else 1
+        if ds.ndim < 1 or ds.shape[0] != t + 1 or width not in block.stored_widths:
+            widths = " or ".join(str(w) for w in block.stored_widths)
+            raise self._error(
+                f"expected {t + 1} (T + 1) frames of {widths} values, got shape {ds.shape}",
+                traj,
+                block.key,
+            )
+        if ds.dtype.kind not in _FLOAT + _FLAG_KINDS:
+            raise self._error(f"expected a numeric dtype, got {ds.dtype}", traj, block.key)
 
     def _scan_camera(self, traj: str, cam: str, t: int) -> None:
         key = f"obs/sensor_data/{cam}/rgb"
@@ -306,18 +323,16 @@ class MSHABReader:
 
     def _read_state(self, traj: str) -> np.ndarray:
         blocks = []
-        n_virtual = len(self.embodiment.virtual_joints)
-        for f in STATE_FIELDS:
-            arr = self._read(traj, f.key).astype(np.float32, copy=False)
-            if arr.ndim == 1:
-                arr = arr[:, None]
-            if f.group == "agent" and arr.shape[1] == f.dim + n_virtual:
-                # ManiSkill lists Fetch's virtual base joints (x, y, yaw) first; the state omits them.
-                arr = arr[:, n_virtual:]
+        for block in self.state_layout.blocks:
+            arr = self._read(traj, block.key).astype(np.float32, copy=False)
+            arr = arr.reshape(arr.shape[0], -1)
+            if arr.shape[1] == block.dim + block.virtual and block.virtual:
+                # ManiSkill lists a mobile base's virtual joints (Fetch: x, y, yaw) first; the state
+                # omits them (a real robot does not report them).
+                arr = arr[:, block.virtual :]
             blocks.append(arr)
         state = np.concatenate(blocks, axis=1)
-        assert state.shape[1] == STATE_DIM
-        self._check_finite(traj, state, [(f.key, f.dim) for f in STATE_FIELDS])
+        self._check_finite(traj, state, [(b.key, b.dim) for b in self.state_layout.blocks])
         return state
 
     def _read_flag(self, traj: str, flag: str, t: int) -> np.ndarray:

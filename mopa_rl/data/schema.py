@@ -33,7 +33,10 @@ __all__ = [
     "STATE_DIM",
     "STATE_FIELDS",
     "STEP_INDEX_KEY",
+    "StateBlock",
     "StateField",
+    "StateLayout",
+    "mshab_state_layout",
     "row_template",
 ]
 
@@ -74,6 +77,60 @@ STATE_FIELDS: tuple[StateField, ...] = (
     StateField("extra", "is_grasped", 1),
 )
 STATE_DIM: int = sum(f.dim for f in STATE_FIELDS)
+
+
+@dataclass(frozen=True)
+class StateBlock:
+    """One block of a file's state vector.
+
+    Attributes:
+        key: the dataset inside a ``traj_<i>`` group (``"obs/agent/qpos"``; ``"obs"`` for a flat
+            ``obs_mode="state"`` file); frames of more than one dimension are flattened.
+        dim: the columns it contributes.
+        virtual: leading columns a file may hold in addition (a mobile base's virtual joints,
+            listed first by ManiSkill); dropped when present.
+    """
+
+    key: str
+    dim: int
+    virtual: int = 0
+
+    @property
+    def stored_widths(self) -> tuple[int, ...]:
+        """Per-frame widths accepted in a file."""
+        return (self.dim,) if self.virtual == 0 else (self.dim, self.dim + self.virtual)
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Which datasets make the state ``(T + 1, dim)``, in order (docs/formats.md section 4).
+
+    ``name``: ``"mshab"`` (the 42-D layout), ``"flat"`` (ManiSkill's flattened ``obs``) or
+    ``"generic"`` (every ``obs/agent`` then ``obs/extra`` leaf of a dict observation).
+    """
+
+    name: str
+    blocks: tuple[StateBlock, ...]
+
+    @property
+    def dim(self) -> int:
+        return sum(b.dim for b in self.blocks)
+
+    def to_dict(self) -> dict[str, object]:
+        return {"name": self.name, "blocks": [[b.key, b.dim, b.virtual] for b in self.blocks]}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> StateLayout:
+        return cls(data["name"], tuple(StateBlock(k, int(d), int(v)) for k, d, v in data["blocks"]))
+
+
+def mshab_state_layout(num_virtual_joints: int) -> StateLayout:
+    """MS-HAB's 42-D layout; ``agent/qpos``/``qvel`` may also hold the base's virtual joints."""
+    blocks = (
+        StateBlock(f.key, f.dim, num_virtual_joints if f.group == "agent" else 0)
+        for f in STATE_FIELDS
+    )
+    return StateLayout("mshab", tuple(blocks))
 
 
 def row_template(

@@ -386,8 +386,9 @@ def test_a_buffer_without_cameras_holds_no_pixels(tmp_path: Path, make_file) -> 
     rows = buf.storage.get(torch.arange(len(buf)))
     assert ("observation", "image") not in rows.keys(True)
     np.testing.assert_allclose(rows[STATE_KEY][:5].numpy(), raw_state(eps[0]["obs"])[:5], atol=1e-6)
-    with pytest.raises(DemoFormatError, match="fetch_head"):  # default cameras: the file has none
-        make_demo_buffer(tmp_path / "state", cache_dir=tmp_path / "c2", progress=False)
+    # default cameras: the file has none, so none are stored
+    default = make_demo_buffer(tmp_path / "state", cache_dir=tmp_path / "c2", progress=False)
+    assert default.meta.cameras == () and default.meta.state_dim == 42
     make_file(tmp_path / "rgb" / "pick.h5", [5, 3], seed=4)
     with_cams = make_demo_buffer(tmp_path / "rgb", cache_dir=tmp_path / "c3", progress=False)
     without = make_demo_buffer(
