@@ -15,14 +15,17 @@ cd "$ROOT"
 VENV="${MOPA_VENV:-$ROOT/.venv}"
 PY="$VENV/bin/python"
 TORCH_SPEC="torch==2.13.0"
+# The exact versions tested together (pyproject.toml keeps ranges); every pip call here uses them.
+CONSTRAINTS="$ROOT/constraints.txt"
 STAMP="$VENV/.mopa-setup-stamp"
 export MS_ASSET_DIR="${MS_ASSET_DIR:-$ROOT/.maniskill}"
 
 log() { printf '[setup] %s\n' "$*"; }
 die() { printf '[setup] ERROR: %s\n' "$*" >&2; exit 1; }
 
-# The stamp records what the venv was built from; when it matches, nothing is reinstalled.
-want_stamp() { cat pyproject.toml scripts/setup.sh | sha256sum | cut -d' ' -f1; }
+# The stamp records what the venv was built from (the constraints included: a changed pin must
+# reinstall); when it matches, nothing is reinstalled.
+want_stamp() { cat pyproject.toml constraints.txt scripts/setup.sh | sha256sum | cut -d' ' -f1; }
 
 pick_python() {
   if [ -n "${MOPA_PYTHON:-}" ]; then echo "$MOPA_PYTHON"; return; fi
@@ -44,6 +47,7 @@ ensure_venv() {
 }
 
 ensure_python_packages() {
+  [ -f "$CONSTRAINTS" ] || die "missing $CONSTRAINTS (the tested pins; restore it from git)"
   if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$(want_stamp)" ] \
      && "$PY" -c 'import torch, mopa_rl' >/dev/null 2>&1; then
     log "python packages already installed ($(basename "$VENV"))"
@@ -54,13 +58,13 @@ ensure_python_packages() {
   if ! "$PY" -c 'import torch, sys; sys.exit(0 if torch.__version__.startswith("2.13.0") else 1)' >/dev/null 2>&1; then
     log "installing $TORCH_SPEC"
     if [ -n "${MOPA_TORCH_INDEX:-}" ]; then
-      "$PY" -m pip install -q "$TORCH_SPEC" --extra-index-url "$MOPA_TORCH_INDEX"
+      "$PY" -m pip install -q -c "$CONSTRAINTS" "$TORCH_SPEC" --extra-index-url "$MOPA_TORCH_INDEX"
     else
-      "$PY" -m pip install -q "$TORCH_SPEC"
+      "$PY" -m pip install -q -c "$CONSTRAINTS" "$TORCH_SPEC"
     fi
   fi
-  log "installing mopa-rl (editable) with dev extras"
-  "$PY" -m pip install -q -e ".[dev]"
+  log "installing mopa-rl (editable) with dev extras, pinned by $(basename "$CONSTRAINTS")"
+  "$PY" -m pip install -q -c "$CONSTRAINTS" -e ".[dev]"
   "$PY" -m pip check >/dev/null || { "$PY" -m pip check; die "pip check failed"; }
   want_stamp > "$STAMP"
 }
