@@ -27,6 +27,7 @@ from typing import Any
 from mopa_rl.data.mshab_writer import MSHABTrajectoryWriter
 from mopa_rl.splits import demo_seeds
 
+from ..registration import plain_env_id
 from .noise import DemoNoise
 from .recording import EpisodeRecord, env_info, make_recording_env, record_episode
 from .suites import SKILLS
@@ -169,8 +170,21 @@ def _candidate_seeds(job: DemoJob, done: set[int]) -> Iterator[int]:
             yield seed
 
 
+def _stored_env_info(path: Path, info: dict[str, Any]) -> dict[str, Any]:
+    """The ``env_info`` a resumed or appended file already holds when it differs from ``info`` only
+    in the spelling of the env id (files written before ids carried ``mopa_rl.envs.registration:``);
+    else ``info`` (the writer then checks it against the file)."""
+    parts = path.with_name(path.stem + ".parts") / "header.json"
+    header = _read_json(path.with_suffix(".json")) or _read_json(parts)
+    stored = header.get("env_info")
+    if not stored or plain_env_id(stored.get("env_id", "")) != plain_env_id(info["env_id"]):
+        return info
+    return stored if {**stored, "env_id": info["env_id"]} == info else info
+
+
 def _run_skill(job: DemoJob, runner: _Runner, skill: str) -> _SkillState:
     info = env_info(skill, job.obs_mode, job.render_backend, job.image_size, job.robot_mesh_keep)
+    info = _stored_env_info(job.out / f"{skill}.h5", json.loads(json.dumps(info)))
     progress_path = job.out / f"{skill}.progress.json"
     # commit_every is handled here (commit, then record the failures): never by the writer itself.
     with MSHABTrajectoryWriter(job.out / f"{skill}.h5", info, commit_every=2**62) as writer:

@@ -5,8 +5,9 @@
 ``agent/{qpos,qvel}`` (12-D, as MS-HAB stores them), ``extra/{tcp_pose_wrt_base,
 obj_pose_wrt_base, goal_pos_wrt_base, is_grasped}``, ``sensor_param/<cam>/{extrinsic_cv,
 cam2world_gl, intrinsic_cv}`` and ``sensor_data/<cam>/rgb`` (``uint8 (T+1, H, W, 3)``, plus
-``depth`` ``int16 (T+1, H, W, 1)`` in rgbd mode), the native ``actions (T, 13)`` and the
-``terminated/truncated/success/fail (T,)`` flags. With :class:`~.noise.DemoNoise` (DART) the
+``depth`` ``int16 (T+1, H, W, 1)`` in rgbd mode), the native ``actions (T, 13)``, the
+``terminated/truncated/success/fail (T,)`` flags, the ``rewards (T,)`` and the simulator's
+``env_states`` of every frame (``get_state_dict()``: what ManiSkill's ``replay_trajectory`` sets). With :class:`~.noise.DemoNoise` (DART) the
 executed action is the demonstrator's plus noise, ``actions`` stay the demonstrator's clean labels
 and the executed ones are kept under ``executed_actions (T, 13)``.
 """
@@ -24,6 +25,7 @@ from mopa_rl import keys
 from mopa_rl.embodiment import FETCH
 
 from ..maniskill_env import OBS_MODES, ManiSkillEnv
+from ..registration import gym_env_id
 from .noise import DemoNoise
 from .suites import MAX_EPISODE_STEPS, SKILLS
 
@@ -53,9 +55,12 @@ def env_info(
     """The json ``env_info`` of a MiniHAB trajectory file (ManiSkill's keys).
 
     ``env_kwargs`` are exactly what :func:`make_recording_env` passes to ``gym.make``, so
-    ``gym.make(env_id, **env_kwargs)`` then ``reset(seed=episode_seed)`` replays an episode
-    (with ``robot_mesh_keep``, recorded beside them, the recorded images came from decimated robot
-    meshes: ``make_env(..., robot_mesh_keep=...)`` renders them again; the states are the same).
+    ``gym.make(env_id, **env_kwargs)`` then ``reset(seed=episode_seed)`` replays an episode; the
+    ``env_id`` is ``"mopa_rl.envs.registration:<id>"``, which ``gym.make`` finds from a process that
+    never imported mopa_rl, such as ManiSkill's ``replay_trajectory``
+    (:mod:`mopa_rl.envs.registration`). With ``robot_mesh_keep``, recorded beside them, the
+    recorded images came from decimated robot meshes: ``make_env(..., robot_mesh_keep=...)``
+    renders them again; the states are the same.
     """
     skill = SKILLS[env_id]
     kwargs: dict[str, Any] = {
@@ -69,7 +74,7 @@ def env_info(
     if image_size is not None:
         kwargs["sensor_configs"] = {"width": int(image_size), "height": int(image_size)}
     info = {
-        "env_id": env_id,
+        "env_id": gym_env_id(env_id),
         "env_kwargs": kwargs,
         "max_episode_steps": MAX_EPISODE_STEPS,
         "instruction": skill.instruction,
@@ -129,6 +134,18 @@ def _frame(env: ManiSkillEnv, td: TensorDictBase) -> dict[str, Any]:
     return obs
 
 
+def _env_state(env: ManiSkillEnv) -> dict[str, Any]:
+    """Sub-env 0's simulator state, nested as ManiSkill's ``get_state_dict()`` (actors,
+    articulations) with ``(D,)`` arrays."""
+
+    def first(tree: Any) -> Any:
+        if isinstance(tree, dict):
+            return {k: first(v) for k, v in tree.items()}
+        return _numpy(tree[0])
+
+    return first(env.gym_env.unwrapped.get_state_dict())
+
+
 def _stack(frames: list[Any]) -> Any:
     """List of equally nested dicts of arrays -> one nested dict of stacked arrays."""
     if isinstance(frames[0], dict):
@@ -151,6 +168,7 @@ def record_episode(
     stream = noise.for_episode(seed) if noise is not None else None
     td = env.reset(seed=seed)
     frames, actions, executed = [_frame(env, td)], [], []
+    states, rewards = [_env_state(env)], []
     flags: dict[str, list[bool]] = {k: [] for k in _FLAGS}
     native = env.embodiment.to_robot_action
     while True:
@@ -163,6 +181,8 @@ def record_episode(
             executed.append(_numpy(native(act)[0]))
         td = env.step(td)["next"]
         frames.append(_frame(env, td))
+        states.append(_env_state(env))
+        rewards.append(float(td["reward"][0, 0]))
         for k in _FLAGS:
             flags[k].append(bool(td[k][0, 0]))
         if bool(td["done"][0, 0]):
@@ -171,6 +191,8 @@ def record_episode(
         "obs": _stack(frames),
         "actions": np.stack(actions).astype(np.float32),
         **{k: np.asarray(v, dtype=bool) for k, v in flags.items()},
+        "env_states": _stack(states),
+        "rewards": np.asarray(rewards, dtype=np.float32),
     }
     if stream is not None:
         kwargs["step_data"] = {"executed_actions": np.stack(executed).astype(np.float32)}

@@ -3,7 +3,10 @@
 :class:`MSHABTrajectoryWriter` appends one episode at a time to ``<name>.h5`` + ``<name>.json`` in
 exactly the layout ManiSkill's ``RecordEpisode`` writes (``traj_<id>`` groups, ``obs/...`` with
 ``T + 1`` frames, ``actions`` ``(T, A)`` float32, bool ``terminated/truncated/success/fail`` ``(T,)``,
-``rgb``/``depth``/``seg`` gzip-compressed at level 5; json ``env_info`` + ``episodes[]``).
+optional ``env_states/{actors,articulations}/<name>`` ``(T + 1, D)`` float32 and ``rewards`` ``(T,)``
+float32, ``rgb``/``depth``/``seg`` gzip-compressed at level 5; json ``env_info`` + ``episodes[]``).
+With ``env_states``, ManiSkill's ``replay_trajectory`` replays a file (``--use-env-states`` or by
+actions) and re-records it with other observations.
 
 Crash safety and resume (the design):
 
@@ -233,6 +236,15 @@ class MSHABTrajectoryWriter:
         else:
             group.create_dataset(key, data=np.asarray(value))
 
+    def _write_states(self, group: h5py.Group, key: str, value: Any) -> None:
+        # float32 as RecordEpisode stores them (set_state_dict reads them back as such).
+        if isinstance(value, Mapping):
+            sub = group.create_group(key, track_order=True)
+            for k, v in value.items():
+                self._write_states(sub, k, v)
+        else:
+            group.create_dataset(key, data=np.asarray(value, dtype=np.float32))
+
     @staticmethod
     def _flag(name: str, value: Any, t: int) -> np.ndarray:
         arr = np.asarray(value)
@@ -254,6 +266,8 @@ class MSHABTrajectoryWriter:
         control_mode: str = "pd_joint_delta_pos",
         reset_kwargs: Mapping[str, Any] | None = None,
         step_data: Mapping[str, np.ndarray] | None = None,
+        env_states: Mapping[str, Any] | None = None,
+        rewards: np.ndarray | None = None,
         **extra: Any,
     ) -> int:
         """Write one episode and return its ``episode_id``.
@@ -268,6 +282,10 @@ class MSHABTrajectoryWriter:
             step_data: further per-step datasets of the trajectory group, ``(T, ...)`` each (e.g.
                 ``executed_actions`` of noise-injected demos); readers that do not know them
                 ignore them, as ManiSkill's do.
+            env_states: the simulator state of every frame, as ManiSkill's ``get_state_dict()``
+                nests it (``{"actors": {name: (T + 1, 13)}, "articulations": {name: (T + 1, D)}}``),
+                stored as float32; what ``replay_trajectory`` sets.
+            rewards: ``(T,)`` reward after each action, stored as float32.
             extra: further json fields of the episode record (e.g. demonstrator name, task indices).
         """
         actions = np.asarray(actions, dtype=np.float32)
@@ -277,9 +295,17 @@ class MSHABTrajectoryWriter:
         flags = {"terminated": terminated, "truncated": truncated, "success": success, "fail": fail}
         flags = {k: self._flag(k, v, t) for k, v in flags.items() if v is not None}
         self._check_obs(obs, t + 1)
+        if env_states is not None:
+            self._check_obs(env_states, t + 1, "env_states")
+        if rewards is not None:
+            rewards = np.asarray(rewards, dtype=np.float32)
+            if rewards.shape != (t,):
+                raise ValueError(
+                    f"{self.path}: rewards must have shape ({t},) (one per action), got {rewards.shape}"
+                )
         step_data = dict(step_data or {})
         for key, value in step_data.items():
-            reserved = key in ("obs", "actions", *flags)
+            reserved = key in ("obs", "actions", "env_states", "rewards", *flags)
             if reserved or np.shape(value)[:1] != (t,):
                 raise ValueError(
                     f"{self.path}: step_data[{key!r}] must be a new key with {t} (T) rows, got "
@@ -292,6 +318,10 @@ class MSHABTrajectoryWriter:
             group = part.create_group(name, track_order=True)
             self._write_obs(group, "obs", obs)
             group.create_dataset("actions", data=actions, dtype=np.float32)
+            if env_states is not None:
+                self._write_states(group, "env_states", env_states)
+            if rewards is not None:
+                group.create_dataset("rewards", data=rewards, dtype=np.float32)
             for flag, arr in flags.items():
                 group.create_dataset(flag, data=arr, dtype=bool)
             for key, value in step_data.items():

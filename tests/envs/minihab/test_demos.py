@@ -100,7 +100,9 @@ def test_make_demos_script_writes_the_mshab_layout_and_episodes_replay(tmp_path)
     summary = json.loads((out / "summary.json").read_text())[SKILL]
     assert summary["successful"] == 1 and summary["seeds"] == [3]
     meta = json.loads((out / f"{SKILL}.json").read_text())
-    assert meta["env_info"]["env_id"] == SKILL and meta["env_info"]["max_episode_steps"] == 200
+    # gymnasium.make finds the id from a fresh process (ManiSkill's replay tool)
+    assert meta["env_info"]["env_id"] == f"mopa_rl.envs.registration:{SKILL}"
+    assert meta["env_info"]["max_episode_steps"] == 200
     (episode,) = meta["episodes"]
     assert {"episode_id", "episode_seed", "control_mode", "elapsed_steps", "instruction"} <= set(
         episode
@@ -117,6 +119,7 @@ def test_make_demos_script_writes_the_mshab_layout_and_episodes_replay(tmp_path)
             "truncated": ((t,), np.bool_),
             "success": ((t,), np.bool_),
             "fail": ((t,), np.bool_),
+            "rewards": ((t,), np.float32),
             "obs/agent/qpos": ((t + 1, 12), np.float32),
             "obs/agent/qvel": ((t + 1, 12), np.float32),
             "obs/extra/tcp_pose_wrt_base": ((t + 1, 7), np.float32),
@@ -129,7 +132,10 @@ def test_make_demos_script_writes_the_mshab_layout_and_episodes_replay(tmp_path)
             expected[f"obs/sensor_param/{cam}/intrinsic_cv"] = ((t + 1, 3, 3), np.float32)
             expected[f"obs/sensor_param/{cam}/extrinsic_cv"] = ((t + 1, 3, 4), np.float32)
             expected[f"obs/sensor_param/{cam}/cam2world_gl"] = ((t + 1, 4, 4), np.float32)
-        assert set(ds) == set(expected)
+        states = {k: v for k, v in ds.items() if k.startswith("env_states/")}
+        assert "env_states/articulations/fetch" in states
+        assert all(v.shape[0] == t + 1 and v.dtype == np.float32 for v in states.values())
+        assert set(ds) - set(states) == set(expected)
         for name, (shape, dtype) in expected.items():
             assert ds[name].shape == shape and ds[name].dtype == dtype, name
         assert ds["obs/sensor_data/fetch_head/rgb"].compression == "gzip"
