@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
+from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
@@ -51,6 +52,11 @@ class DemoBufferConfig:
     num_workers: int = 0
     #: Progress bar while converting.
     progress: bool = True
+    #: LeRobot dataset folders only (docs/lerobot.md): LeRobotMapping fields, e.g.
+    #: ``{cameras: {fetch_head: top}, action_space: native}``.
+    lerobot_mapping: dict[str, Any] = field(default_factory=dict)
+    #: LeRobot dataset folders only: ``pyarrow`` (our reader) or ``lerobot`` (the lerobot package).
+    lerobot_backend: str = "pyarrow"
 
 
 def register_configs(store: ConfigStore | None = None) -> None:

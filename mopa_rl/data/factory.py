@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import torch
 from torchrl.data import LazyMemmapStorage
@@ -87,6 +88,8 @@ def make_demo_buffer(
     num_workers: int = 0,
     progress: bool = True,
     on_progress: Callable[[int, int], None] | None = None,
+    lerobot_mapping: Mapping[str, Any] | None = None,
+    lerobot_backend: str = "pyarrow",
 ) -> DemoReplayBuffer:
     """Demo buffer over ManiSkill trajectory files (MS-HAB's, MiniHAB's, any ``RecordEpisode``
     output with observations), converted once and cached.
@@ -119,27 +122,37 @@ def make_demo_buffer(
         num_workers: processes decoding the h5 files during a conversion (0: this process).
         progress: show a progress bar while converting.
         on_progress: ``on_progress(frames_done, frames_total)`` after each converted episode.
+        lerobot_mapping: for a LeRobot dataset folder (``paths`` is one folder with
+            ``meta/info.json``; docs/lerobot.md): where its cameras, state and action live
+            (:class:`~mopa_rl.data.lerobot_mapping.LeRobotMapping` fields).
+        lerobot_backend: ``"pyarrow"`` (our reader) or ``"lerobot"`` (the lerobot package).
     """
     if (lerobot := lerobot_root(paths)) is not None:
-        # Imported here: it needs pyarrow (the optional `lerobot` extra) and imports this module.
-        from mopa_rl.data.lerobot_import import make_lerobot_buffer
+        # Imported here: it needs pyarrow (the optional `lerobot` extra).
+        from mopa_rl.data.lerobot_import import ensure_lerobot_entry
 
-        return make_lerobot_buffer(
+        entry, built = ensure_lerobot_entry(
             lerobot,
             embodiment=embodiment,
             cameras=cameras,
-            horizon=horizon,
+            mapping=lerobot_mapping,
+            backend=lerobot_backend,
             cache_dir=cache_dir,
+            stats_reservoir=stats_reservoir,
+            rebuild=rebuild,
+            progress=progress,
+        )
+        return open_demo_buffer(
+            entry,
+            horizon=horizon,
             batch_size=batch_size,
             sampling=sampling,
             seed=seed,
             prefetch=prefetch,
             append_dir=append_dir,
             append_shard_rows=append_shard_rows,
+            built=built,
             appended_fraction=appended_fraction,
-            stats_reservoir=stats_reservoir,
-            rebuild=rebuild,
-            progress=progress,
         )
     sources = resolve_sources(paths)
     layout = resolve_source_layout(sources, embodiment, state_layout)

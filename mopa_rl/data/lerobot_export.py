@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from mopa_rl.data.buffer import DemoReplayBuffer
 from mopa_rl.data.factory import make_demo_buffer
-from mopa_rl.data.lerobot_format import IMAGE_PREFIX
+from mopa_rl.data.lerobot_format import IMAGE_PREFIX, SEED_COLUMN, SKILL_COLUMN, SOURCE_COLUMN
 from mopa_rl.data.lerobot_mapping import FLAG_FEATURES
 from mopa_rl.data.lerobot_writer import LeRobotDatasetWriter
 from mopa_rl.data.metadata import DemoMetadata
@@ -28,9 +28,7 @@ from mopa_rl.data.schema import STATE_DIM, STATE_FIELDS
 from mopa_rl.embodiment import get_embodiment
 from mopa_rl.keys import ACTION_KEY, STATE_KEY, image_key
 
-__all__ = ["SKILL_COLUMN", "export_lerobot", "lerobot_features"]
-
-SKILL_COLUMN, SOURCE_COLUMN, SEED_COLUMN = "mopa_rl/skill", "mopa_rl/source", "mopa_rl/seed"
+__all__ = ["export_lerobot", "lerobot_features"]
 
 
 def _state_names(dim: int) -> list[str] | None:

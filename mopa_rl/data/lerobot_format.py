@@ -27,6 +27,9 @@ __all__ = [
     "CODEBASE_VERSION",
     "DEFAULT_FEATURES",
     "IMAGE_PREFIX",
+    "SEED_COLUMN",
+    "SKILL_COLUMN",
+    "SOURCE_COLUMN",
     "LeRobotFormatError",
     "chunk_path",
     "is_lerobot_dataset",
@@ -47,6 +50,9 @@ VIDEO_PATH = "videos/{video_key}/" + _CHUNK + ".mp4"
 #: Files per chunk folder (lerobot's ``DEFAULT_CHUNK_SIZE``).
 CHUNK_SIZE = 1000
 IMAGE_PREFIX = "observation.images."
+#: Columns a mopa-rl export adds to ``meta/episodes`` (lerobot keeps extra columns): the skill,
+#: the source ``file#traj`` and the reset seed (-1: unknown), so an import restores them.
+SKILL_COLUMN, SOURCE_COLUMN, SEED_COLUMN = "mopa_rl/skill", "mopa_rl/source", "mopa_rl/seed"
 
 #: The bookkeeping columns every frame has (lerobot's ``DEFAULT_FEATURES``), after the others.
 DEFAULT_FEATURES: dict[str, dict[str, Any]] = {

@@ -1,9 +1,10 @@
 """Import a LeRobot v3.0 dataset into the demo buffer that training samples from.
 
-The dataset is converted once into a cache entry of exactly the layout
+:func:`~mopa_rl.data.factory.make_demo_buffer` given a LeRobot dataset folder (``meta/info.json``)
+lands here. The dataset is converted once into a cache entry of exactly the layout
 :func:`~mopa_rl.data.factory.make_demo_buffer` builds from trajectory files (a memory-mapped
 TorchRL ``LazyMemmapStorage`` plus ``meta.json`` and ``norm_stats.json``, committed by one rename:
-:mod:`mopa_rl.data.cache`), then opened with :func:`~mopa_rl.data.factory.open_demo_buffer`. So
+:mod:`mopa_rl.data.cache`), which the factory then opens with :func:`~mopa_rl.data.factory.open_demo_buffer`. So
 sampling, chunking, appending (DAgger) and resuming behave as for any other demo buffer.
 
 Readers (``backend``): ``"pyarrow"`` (default, :mod:`mopa_rl.data.lerobot_reader`) needs only
@@ -28,7 +29,6 @@ import torch
 from torchrl.data import LazyMemmapStorage
 from tqdm import tqdm
 
-from mopa_rl.data.buffer import DemoReplayBuffer
 from mopa_rl.data.cache import (
     FORMAT_VERSION,
     SourceFingerprint,
@@ -37,9 +37,7 @@ from mopa_rl.data.cache import (
     ensure_cache_entry,
 )
 from mopa_rl.data.convert import STORAGE_DIR, episode_rows
-from mopa_rl.data.factory import open_demo_buffer
-from mopa_rl.data.lerobot_export import SEED_COLUMN, SKILL_COLUMN, SOURCE_COLUMN
-from mopa_rl.data.lerobot_format import INFO_PATH
+from mopa_rl.data.lerobot_format import INFO_PATH, SEED_COLUMN, SKILL_COLUMN, SOURCE_COLUMN
 from mopa_rl.data.lerobot_mapping import (
     LeRobotLayout,
     LeRobotMapping,
@@ -49,11 +47,10 @@ from mopa_rl.data.lerobot_mapping import (
 from mopa_rl.data.lerobot_reader import LeRobotDatasetReader, LeRobotEpisode
 from mopa_rl.data.metadata import DemoMetadata, EpisodeTable
 from mopa_rl.data.pages import release_pages
-from mopa_rl.data.sampler import SamplingMode
 from mopa_rl.data.stats import StreamingStats
 from mopa_rl.embodiment import Embodiment, get_embodiment
 
-__all__ = ["LeRobotMappingError", "convert_lerobot", "lerobot_fingerprint", "make_lerobot_buffer"]
+__all__ = ["LeRobotMappingError", "convert_lerobot", "ensure_lerobot_entry", "lerobot_fingerprint"]
 
 Backend = Literal["pyarrow", "lerobot"]
 
@@ -223,30 +220,22 @@ def _episodes(root: Path, reader: LeRobotDatasetReader, keys: list[str], backend
     raise ValueError(f"backend={backend!r}: expected 'pyarrow' or 'lerobot'")
 
 
-def make_lerobot_buffer(
+def ensure_lerobot_entry(
     root: str | Path,
     *,
     embodiment: str | Embodiment | Mapping[str, Any] = "auto",
     cameras: Sequence[str] | None = None,
     mapping: LeRobotMapping | Mapping[str, Any] | None = None,
     backend: Backend = "pyarrow",
-    horizon: int = 4,
     cache_dir: str | Path | None = None,
-    batch_size: int = 64,
-    sampling: SamplingMode = "uniform",
-    seed: int = 0,
-    prefetch: int = 0,
-    append_dir: str | Path | None = None,
-    append_shard_rows: int = 50_000,
-    appended_fraction: float = 0.0,
     stats_reservoir: int = 131072,
     rebuild: bool = False,
     progress: bool = True,
-) -> DemoReplayBuffer:
-    """A :class:`DemoReplayBuffer` over the LeRobot dataset at ``root`` (converted once, cached).
+) -> tuple[Path, bool]:
+    """The demo-buffer cache entry of the LeRobot dataset at ``root``, converting it if needed.
 
-    Samples are those of :func:`make_demo_buffer`: ``(B, 3, H, W)`` images per camera,
-    ``(B, D_s)`` state (``D_s`` from the dataset), ``(B, H, action_dim)`` chunks.
+    Returns ``(entry, built)`` for :func:`~mopa_rl.data.factory.open_demo_buffer`;
+    :func:`~mopa_rl.data.factory.make_demo_buffer` does both when given a LeRobot folder.
 
     Args:
         embodiment: the robot whose cameras and action layout the dataset must match
@@ -254,7 +243,7 @@ def make_lerobot_buffer(
         cameras: cameras to store (default: the embodiment's; ``[]``: state only).
         mapping: where the cameras, state and action live (:class:`LeRobotMapping`).
         backend: ``"pyarrow"`` (our reader) or ``"lerobot"`` (the ``lerobot`` package).
-        Others: as in :func:`make_demo_buffer`.
+        Others: as in :func:`~mopa_rl.data.factory.make_demo_buffer`.
     """
     src = Path(root).expanduser().resolve()
     reader = LeRobotDatasetReader(src)
@@ -288,16 +277,4 @@ def make_lerobot_buffer(
             progress=progress,
         )
 
-    entry, built = ensure_cache_entry(cache, key, build, rebuild=rebuild)
-    return open_demo_buffer(
-        entry,
-        horizon=horizon,
-        batch_size=batch_size,
-        sampling=sampling,
-        seed=seed,
-        prefetch=prefetch,
-        append_dir=append_dir,
-        append_shard_rows=append_shard_rows,
-        built=built,
-        appended_fraction=appended_fraction,
-    )
+    return ensure_cache_entry(cache, key, build, rebuild=rebuild)

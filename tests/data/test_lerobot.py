@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,6 @@ import torch
 from mopa_rl.data import make_demo_buffer
 from mopa_rl.data.buffer import DemoReplayBuffer
 from mopa_rl.data.lerobot_export import export_lerobot
-from mopa_rl.data.lerobot_import import make_lerobot_buffer
 from mopa_rl.data.lerobot_mapping import LeRobotMappingError
 from mopa_rl.data.lerobot_reader import LeRobotDatasetReader
 from mopa_rl.data.lerobot_writer import LeRobotDatasetWriter
@@ -73,7 +73,7 @@ def test_export_then_import_gives_back_every_frame(
 ) -> None:
     demo = _demo_buffer(suite)
     out = export_lerobot(demo, tmp_path / "lr", images=images)
-    back = make_lerobot_buffer(out, cache_dir=tmp_path / "cache2", progress=False)
+    back = make_demo_buffer(out, cache_dir=tmp_path / "cache2", progress=False)
     # Lossless video and PNG images are both exact: frames, actions, flags, boundaries, tasks.
     _assert_same_episodes(demo, back)
     assert back.meta.instructions == demo.meta.instructions
@@ -115,7 +115,7 @@ def test_export_from_trajectory_files_equals_export_of_their_buffer(
     suite: dict, tmp_path: Path
 ) -> None:
     out = export_lerobot(suite["files"], tmp_path / "lr", cache_dir=suite["cache"])
-    back = make_lerobot_buffer(out, cache_dir=tmp_path / "cache2", progress=False)
+    back = make_demo_buffer(out, cache_dir=tmp_path / "cache2", progress=False)
     _assert_same_episodes(_demo_buffer(suite), back)
 
 
@@ -188,10 +188,10 @@ def test_import_maps_a_foreign_dataset_onto_another_embodiment(tmp_path: Path) -
     root = _foreign_dataset(tmp_path / "lr", action_dim=4, camera="top")
     reader = LeRobotDatasetReader(root)
     raw = list(reader.iter_episodes(["action", "observation.images.top"]))
-    buf = make_lerobot_buffer(
+    buf = make_demo_buffer(
         root,
         embodiment=robot,
-        mapping={"cameras": {"wrist": "top"}},
+        lerobot_mapping={"cameras": {"wrist": "top"}},
         cache_dir=tmp_path / "cache",
         progress=False,
     )
@@ -212,14 +212,16 @@ def test_import_names_the_feature_that_does_not_fit(tmp_path: Path) -> None:
     root = _foreign_dataset(tmp_path / "lr", action_dim=7)
     kw: dict[str, Any] = {"cache_dir": tmp_path / "c", "progress": False}
     with pytest.raises(LeRobotMappingError, match=r"robot_type None is no registered embodiment"):
-        make_lerobot_buffer(root, **kw)
+        make_demo_buffer(root, **kw)
     with pytest.raises(LeRobotMappingError, match=r"'observation.images.fetch_hand'.*fetch"):
-        make_lerobot_buffer(root, embodiment="fetch", **kw)
+        make_demo_buffer(root, embodiment="fetch", **kw)
     with pytest.raises(LeRobotMappingError, match=r"'action' has 7 entries.*11.*13"):
-        make_lerobot_buffer(root, embodiment="fetch", cameras=["fetch_head"], **kw)
+        make_demo_buffer(root, embodiment="fetch", cameras=["fetch_head"], **kw)
     with pytest.raises(LeRobotMappingError, match=r"'observation.state' has 5 entries.*42"):
-        make_lerobot_buffer(root, embodiment="fetch", cameras=[], mapping={"state_dim": 42}, **kw)
-    assert not (tmp_path / "c").exists() or not any((tmp_path / "c").glob("*-*"))
+        make_demo_buffer(
+            root, embodiment="fetch", cameras=[], lerobot_mapping={"state_dim": 42}, **kw
+        )
+    assert not (tmp_path / "c").exists()  # refused before any conversion started
 
 
 def test_reader_refuses_v2_datasets_naming_the_version(tmp_path: Path) -> None:
@@ -230,7 +232,20 @@ def test_reader_refuses_v2_datasets_naming_the_version(tmp_path: Path) -> None:
         LeRobotDatasetReader(root)
 
 
-def test_demo_buffer_factory_opens_a_lerobot_folder(suite: dict, tmp_path: Path) -> None:
+def test_a_lerobot_folder_is_imported_once_then_reused_and_refused_among_other_paths(
+    suite: dict, tmp_path: Path
+) -> None:
     out = export_lerobot(_demo_buffer(suite), tmp_path / "lr")
-    via_factory = make_demo_buffer([out], cache_dir=tmp_path / "cache2", progress=False)
-    _assert_same_episodes(_demo_buffer(suite), via_factory)
+    first = make_demo_buffer([out], cache_dir=tmp_path / "cache2", progress=False)
+    again = make_demo_buffer(out, cache_dir=tmp_path / "cache2", progress=False)
+    assert first.meta.built and not again.meta.built and first.meta.key == again.meta.key
+    with pytest.raises(ValueError, match="mix the LeRobot dataset"):
+        make_demo_buffer([out, suite["files"][0]], cache_dir=tmp_path / "c3", progress=False)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("lerobot") is not None, reason="lerobot installed")
+def test_the_lerobot_backend_says_what_it_needs(suite: dict, tmp_path: Path) -> None:
+    out = export_lerobot(_demo_buffer(suite), tmp_path / "lr")
+    with pytest.raises(ImportError, match="backend='lerobot' needs the lerobot package"):
+        make_demo_buffer(out, cache_dir=tmp_path / "c", lerobot_backend="lerobot", progress=False)
+    assert not [p for p in (tmp_path / "c").iterdir() if p.is_dir()]  # no entry, no .build-*
