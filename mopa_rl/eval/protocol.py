@@ -9,9 +9,11 @@ evaluation during training). Seeds come from :func:`mopa_rl.splits.eval_seeds` a
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from mopa_rl.serving import ServerOptions
 from mopa_rl.splits import eval_seeds
 
 from .report import EpisodeResult, SuiteReport, summarize, write_report
@@ -58,9 +60,11 @@ def evaluate_suite(
     on_result: Callable[[EpisodeResult], None] | None = None,
     extra: dict[str, Any] | None = None,
     env_kwargs: dict[str, Any] | None = None,
+    server: ServerOptions | None = None,
 ) -> tuple[SuiteReport, dict[str, Path]]:
     """Evaluate ``policy`` on every skill of ``suite`` and write the report into ``out_dir``
-    (``env_kwargs``: more :func:`mopa_rl.envs.make_env` arguments, recorded in the protocol)."""
+    (``env_kwargs``: more :func:`mopa_rl.envs.make_env` arguments, recorded in the protocol;
+    ``server``: one batched policy copy for all workers, see :func:`run_episodes_parallel`)."""
     skills = suite_skills(suite)
     plan = episode_plan(skills, runs, episodes, videos)
     out = Path(out_dir)
@@ -72,6 +76,7 @@ def evaluate_suite(
         video_dir=out / "videos",
         on_result=on_result,
         env_kwargs=env_kwargs,
+        server=server,
     )
     label = name or (
         "demonstrator" if policy.kind == "demonstrator" else Path(policy.path or "policy").name
@@ -83,6 +88,7 @@ def evaluate_suite(
         "max_steps": max_steps,
         "seeds": "mopa_rl.splits.eval_seeds",
         **({"env_kwargs": dict(env_kwargs)} if env_kwargs else {}),
+        **({"inference_server": asdict(server)} if server and policy.kind == "checkpoint" else {}),
     }
     paths = write_report(out, [report], results, {"protocol": protocol, **dict(extra or {})})
     return report, paths

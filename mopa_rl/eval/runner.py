@@ -8,7 +8,10 @@ chunk of H = 4 actions, executes the first ``n_exec`` = 2, then replans
 evaluation is reproducible end to end.
 
 Episodes are spread over worker processes (one CPU simulation each); each worker loads the policy
-once from the checkpoint directory. The cameras are rendered only where something reads them: a
+once from the checkpoint directory, or, with ``server=ServerOptions(...)``, one copy in this
+process (on the GPU where there is one) serves every worker in batches through TorchRL's inference
+server (:mod:`mopa_rl.serving.batched`); the noise is drawn per episode in the worker either way,
+so both give the same actions up to the float rounding of batched kernels (about 1e-7). The cameras are rendered only where something reads them: a
 policy that reads no image (the state-only baseline) and the privileged demonstrators run in state
 mode unless the episode is filmed, and a camera policy's env renders only the observations the
 chunk executor replans from (``render_on_demand``; filmed episodes render every step).
@@ -38,6 +41,7 @@ from mopa_rl.checkpoints import load_trained_policy
 from mopa_rl.deprecation import renamed
 from mopa_rl.media import save_video, side_by_side
 from mopa_rl.models import make_chunk_executor
+from mopa_rl.serving import ServedPolicy, ServerOptions, default_device, serve_policy
 
 from .breakdown import CheckTracker
 from .report import EpisodeResult
@@ -259,10 +263,19 @@ def _save_video(frames: dict[str, list[torch.Tensor]], video_dir: Any, spec: Epi
 
 # -- parallel ---------------------------------------------------------------------------------
 _WORKER_POLICY: dict[str, Any] = {}
+#: This worker's handle on the inference server (empty: the worker loads its own copy).
+_WORKER_SERVED: list[ServedPolicy] = []
 
 
-def _worker_init(threads: int) -> None:
+def _worker_init(
+    threads: int, served: list[ServedPolicy] | None = None, counter: Any = None
+) -> None:
     torch.set_num_threads(threads)
+    if served:  # each worker takes the next handle: its own response queue
+        with counter.get_lock():
+            i = counter.value
+            counter.value += 1
+        _WORKER_SERVED[:] = [served[i]]
 
 
 def _worker_task(
@@ -273,12 +286,16 @@ def _worker_task(
     env_kwargs: dict[str, Any] | None = None,
 ) -> list[EpisodeResult]:
     key = repr(policy_spec)
-    if key not in _WORKER_POLICY:
-        _WORKER_POLICY.clear()
-        _WORKER_POLICY[key] = _load_actor(policy_spec, "cpu")
+    if _WORKER_SERVED:
+        policy = _WORKER_SERVED[0]
+    else:
+        if key not in _WORKER_POLICY:
+            _WORKER_POLICY.clear()
+            _WORKER_POLICY[key] = _load_actor(policy_spec, "cpu")
+        policy = _WORKER_POLICY[key]
     return run_episodes(
         episodes,
-        _WORKER_POLICY[key],
+        policy,
         max_steps=max_steps,
         n_exec=policy_spec.n_exec,
         video_dir=video_dir,
@@ -308,15 +325,37 @@ def run_episodes_parallel(
     video_dir: str | Path | None = None,
     on_result: Callable[[EpisodeResult], None] | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
+    server: ServerOptions | None = None,
 ) -> list[EpisodeResult]:
     """Run ``episodes`` over ``workers`` processes; results come back in the input order.
     ``env_kwargs``: more :func:`mopa_rl.envs.make_env` arguments for every env.
+    ``server``: serve one policy copy to all workers in batches (a checkpoint policy only;
+    ``None``: each worker loads its own copy). The same noise either way: actions agree up to
+    float rounding (bit for bit with ``max_batch_size=1``).
 
     Raises:
         RuntimeError: a worker died (the message names the skill and seeds it was running).
     """
+    args = (episodes, policy_spec, workers, max_steps, video_dir, on_result, env_kwargs)
+    if server is None or policy_spec.kind != "checkpoint":
+        return _run_parallel(*args, served=None)
+    policy = _load_actor(policy_spec, server.device or default_device())
+    with serve_policy(policy, clients=max(1, workers), options=server) as service:
+        return _run_parallel(*args, served=service.handles)
+
+
+def _run_parallel(
+    episodes: Sequence[EpisodeSpec],
+    policy_spec: PolicySpec,
+    workers: int,
+    max_steps: int,
+    video_dir: str | Path | None,
+    on_result: Callable[[EpisodeResult], None] | None,
+    env_kwargs: Mapping[str, Any] | None,
+    served: list[ServedPolicy] | None,
+) -> list[EpisodeResult]:
     if workers <= 1:
-        policy = _load_actor(policy_spec, "cpu")
+        policy = served[0] if served else _load_actor(policy_spec, "cpu")
         out = []
         for e in episodes:
             (r,) = run_episodes(
@@ -335,8 +374,9 @@ def run_episodes_parallel(
     threads = max(1, (os.cpu_count() or 1) // workers)
     results: dict[tuple[str, int, int], EpisodeResult] = {}
     ctx = mp.get_context("spawn")
+    initargs = (threads, served, ctx.Value("i", 0)) if served else (threads,)
     with ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=_worker_init, initargs=(threads,)
+        workers, mp_context=ctx, initializer=_worker_init, initargs=initargs
     ) as pool:
         futures = {
             pool.submit(

@@ -76,20 +76,34 @@ class ServedPolicy(TensorDictModuleBase):
         self.cameras = tuple(getattr(policy, "cameras", ()))
         self.cfg = SimpleNamespace(n_exec=policy.cfg.n_exec, chunk_size=policy.chunk_size)
         self.noise_scale = policy.noise_scale  # informational: the server applies its own
-        self.noise = NoiseSource(NoiseShape.of(policy))
+        self.noise_shape = NoiseShape.of(policy)
+        self.noise: NoiseSource | None = None  # made in the worker: see __getstate__
 
     @property
     def chunk_size(self) -> int:
         return self.cfg.chunk_size
 
+    def __getstate__(self) -> dict[str, Any]:
+        # A generator pickles as a tensor, which multiprocessing shares by file descriptor; the
+        # same descriptor twice in one spawn fails ("bad value(s) in fds_to_keep"). The worker
+        # makes its own generator instead.
+        return {**super().__getstate__(), "noise": None}
+
+    def _source(self) -> NoiseSource:
+        if self.noise is None:
+            self.noise = NoiseSource(self.noise_shape)
+        return self.noise
+
     def set_seed(self, seed: int) -> None:
         """Seed the noise of the coming requests (as ``FlowPolicy.set_seed`` does)."""
-        self.noise.seed(seed)
+        self._source().seed(seed)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         unbatched = tensordict.batch_dims == 0
         td = tensordict.unsqueeze(0) if unbatched else tensordict
-        man, mob = self.noise.draw(td.batch_size[0])  # the whole batch at once, as the policy does
+        man, mob = self._source().draw(
+            td.batch_size[0]
+        )  # the whole batch at once, as the policy does
         request = td.select(*self.in_keys).cpu()
         request.set(NOISE_MAN_KEY, man)
         request.set(NOISE_MOB_KEY, mob)
