@@ -3,6 +3,7 @@
     python scripts/evaluate.py checkpoint=RUN_DIR suite=MiniHAB-SetTable runs=3 episodes=100 out=EVAL_DIR
     python scripts/evaluate.py policy=demonstrator suite=MiniHAB-SetTable runs=1 episodes=20 out=EVAL_DIR
     python scripts/evaluate.py checkpoint=RUN_DIR with_demonstrator=true videos=2 workers=2 out=EVAL_DIR
+    python scripts/evaluate.py checkpoint=RUN_DIR inference=server workers=8 out=EVAL_DIR
 
 For each skill: ``runs`` runs of ``episodes`` held-out episodes (seeds from mopa_rl.splits, disjoint
 from the demo seeds), at most ``max_steps`` steps, chunk execution (2 of 4 actions, then replan).
@@ -27,6 +28,7 @@ from mopa_rl.eval.protocol import evaluate_suite, suite_skills
 from mopa_rl.eval.report import markdown_table, write_report
 from mopa_rl.eval.runner import PolicySpec
 from mopa_rl.models.checkpoint import read_policy_config
+from mopa_rl.serving import ServerOptions
 
 
 @dataclass
@@ -60,6 +62,14 @@ class EvaluateConfig:
     """Render the robot from visual meshes decimated to this share of their triangles (0.25:
     about 2x faster cameras on a CPU, images slightly different; docs/results.md). null: the
     original meshes. Recorded in results.json's protocol."""
+    inference: str = "local"
+    """local: each worker process loads its own policy copy; server: one copy in this process (on
+    the GPU where there is one) serves every worker in batches (TorchRL's inference server,
+    mopa_rl.serving). The same noise either way: actions agree up to float rounding."""
+    inference_device: str | None = None
+    """inference=server: the policy's device (null: cuda when available, else cpu)."""
+    inference_max_batch: int | None = None
+    """inference=server: most requests per forward pass (null: the number of workers)."""
     out: str = MISSING
     # Deprecated spellings of the three keys above (the demonstrators were called experts): still
     # accepted, with a warning naming the new key; so is policy=expert.
@@ -95,6 +105,7 @@ def _run(cfg: EvaluateConfig, spec: PolicySpec, out: Path, name: str) -> Any:
                 if cfg.robot_mesh_keep is not None
                 else None
             ),
+            server=_server_options(cfg),
         )
 
 
@@ -103,6 +114,7 @@ def main(dcfg: Any) -> None:
     cfg: EvaluateConfig = resolve_deprecated(OmegaConf.to_object(dcfg))
     if cfg.policy not in ("checkpoint", "demonstrator"):
         raise ValueError(f"policy must be 'checkpoint' or 'demonstrator', got {cfg.policy!r}")
+    _server_options(cfg)  # a bad inference= fails before any episode runs
     out = Path(cfg.out)
     specs = []
     if cfg.policy == "checkpoint":
@@ -147,6 +159,15 @@ def main(dcfg: Any) -> None:
         f"[evaluate] wrote {out / 'results.json'}, {out / 'results.md'}, {out / 'success.png'}"
         + (f", videos in {out / 'videos'}" if cfg.videos else "")
     )
+
+
+def _server_options(cfg: EvaluateConfig) -> ServerOptions | None:
+    """``inference=server`` -> how the server batches; ``local`` -> None (per-worker copies)."""
+    if cfg.inference not in ("local", "server"):
+        raise ValueError(f"inference must be 'local' or 'server', got {cfg.inference!r}")
+    if cfg.inference == "local":
+        return None
+    return ServerOptions(max_batch_size=cfg.inference_max_batch, device=cfg.inference_device)
 
 
 def resolve_deprecated(cfg: EvaluateConfig) -> EvaluateConfig:
