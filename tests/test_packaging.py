@@ -13,6 +13,7 @@ import subprocess
 import sys
 import sysconfig
 import tomllib
+import zipfile
 from importlib.metadata import packages_distributions
 from pathlib import Path
 
@@ -22,21 +23,25 @@ from packaging.utils import canonicalize_name
 
 ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
-#: Imported but deliberately undeclared: MS-HAB's env code is not on PyPI (users install it from
-#: their own clone; envs/mshab.py imports it on demand and names what is missing).
-UNDECLARED_OK = {"mshab"}
+#: Imported on demand but deliberately undeclared: MS-HAB's env code is not on PyPI (users install
+#: it from their own clone; envs/mshab.py names what is missing); the lerobot package pins
+#: torch < 2.11, so it cannot be an extra beside torch 2.13 (mopa_rl/data/lerobot_native.py is
+#: for environments that have it; the `lerobot` extra reads and writes the format without it).
+UNDECLARED_OK = {"mshab", "lerobot"}
 
 
 def _package_dirs() -> dict[str, Path]:
-    """Dotted package name -> folder, following pyproject's package-dir mapping."""
+    """Dotted package name -> folder, following pyproject's package-dir mapping (folders with an
+    ``__init__.py``, and under configs/ every folder of YAML files: data-only packages)."""
     cfg = PYPROJECT["tool"]["setuptools"]
     found: dict[str, Path] = {}
     for prefix, folder in cfg["package-dir"].items():
         base = ROOT / folder
-        for init in base.rglob("__init__.py"):
-            rel = init.parent.relative_to(base)
+        marker = "*.yaml" if prefix == "mopa_rl.configs" else "__init__.py"
+        for hit in base.rglob(marker):
+            rel = hit.parent.relative_to(base)
             name = ".".join([prefix, *rel.parts]) if rel.parts else prefix
-            found[name] = init.parent
+            found[name] = hit.parent
     return found
 
 
@@ -186,6 +191,16 @@ def test_the_wheel_runs_its_commands_outside_the_checkout(tmp_path: Path) -> Non
     build = [*pip, "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(wheels), str(src)]
     subprocess.run(build, check=True, capture_output=True, timeout=300)
     (wheel,) = wheels.glob("mopa_rl-*.whl")
+    with zipfile.ZipFile(wheel) as zf:
+        names = zf.namelist()
+    assert {n.split("/")[0] for n in names} == {
+        "mopa_rl",
+        wheel.name.split("-py")[0] + ".dist-info",
+    }
+    yamls = {n.removeprefix("mopa_rl/configs/") for n in names if n.endswith(".yaml")}
+    assert yamls == {
+        p.relative_to(src / "configs").as_posix() for p in (src / "configs").rglob("*.yaml")
+    }
 
     # A fresh venv whose only link to ours is a .pth with our site-packages (the heavy
     # dependencies); .pth files found there are not executed, so the editable install of the
@@ -225,7 +240,7 @@ def test_the_wheel_runs_its_commands_outside_the_checkout(tmp_path: Path) -> Non
     assert "batch_size: 32" in job and "steps: 4000" in job
     assert "pkg://mopa_rl.configs" in run("mopa-evaluate", "--info", "searchpath")
     assert "checkpoint: null" in run("mopa-evaluate", "--cfg", "job")
-    for command in ("mopa-demos", "mopa-dagger", "mopa-quickstart"):
+    for command in ("mopa-demos", "mopa-dagger", "mopa-quickstart", "mopa-serve"):
         assert "== Config ==" in run(command, "--help")
     assert "usage: mopa-compare" in run("mopa-compare", "--help")
     assert not list(outside.iterdir())  # --help and --cfg wrote nothing
