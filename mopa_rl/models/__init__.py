@@ -3,6 +3,8 @@ state-only baseline (:class:`StateMLPPolicy`), both :class:`FlowPolicy` subclass
 
 Entry points: :func:`make_policy` (config -> policy), :func:`load_policy` (policy folder ->
 policy; training runs and EMA weights: :func:`mopa_rl.checkpoints.load_trained_policy`),
+``FlowPolicy.save_pretrained`` / ``MoPAPolicy.from_pretrained`` (Hugging Face hub mixin: a policy
+folder with a model card and, for MoPA, the backbone as a transformers Qwen3-VL folder),
 :func:`make_chunk_executor` (receding-horizon execution of chunks), :class:`MoTDecoder` (the
 decoder alone).
 Hydra users call :func:`register_configs` before composing ``configs/model/*.yaml``.
