@@ -80,6 +80,21 @@ def _datasets(group: h5py.Group) -> dict[str, h5py.Dataset]:
     return out
 
 
+def test_files_from_before_the_env_id_prefix_still_grow(tmp_path, monkeypatch) -> None:
+    """A file whose env_info has the bare id (written before ids carried the registration
+    module) is appended to, and keeps its env_info."""
+    monkeypatch.setattr(demo_generation, "_worker_episode", _FakeWorker())
+    job = DemoJob(skills=(SKILL,), episodes_per_skill=2, seed=0, out=tmp_path, progress=False)
+    generate_demos(job)
+    meta_path = tmp_path / f"{SKILL}.json"
+    meta = json.loads(meta_path.read_text())
+    meta["env_info"]["env_id"] = SKILL
+    meta_path.write_text(json.dumps(meta))
+    generate_demos(DemoJob(**{**job.__dict__, "episodes_per_skill": 4}))
+    meta = json.loads(meta_path.read_text())
+    assert meta["env_info"]["env_id"] == SKILL and len(meta["episodes"]) == 4
+
+
 @pytest.mark.sim
 @pytest.mark.render
 @pytest.mark.slow
