@@ -40,8 +40,10 @@ class DemoBufferConfig:
     append_shard_rows: int = 50_000
     #: Share of each batch drawn from appended (online) rows; 0: all rows alike.
     appended_fraction: float = 0.0
-    #: Embodiment registry name.
+    #: Embodiment registry name, or ``auto``: from the files' robot and control mode.
     embodiment: str = "fetch"
+    #: ``auto`` (from the files), or ``mshab`` (the 42-D layout); docs/formats.md section 4.
+    state_layout: str = "auto"
     #: Largest held (head) action accepted without a warning.
     held_tolerance: float = 1e-4
     #: Reservoir size for the percentile estimates.

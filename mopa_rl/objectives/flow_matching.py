@@ -167,4 +167,5 @@ class CoupledFlowMatchingLoss(LossModule):
     ) -> torch.Tensor:
         """``sum over valid (b, h) of ||pred - target||^2 / (d_k * n_valid)``."""
         sq = (pred - target).pow(2).sum(-1)  # (B, H)
-        return (sq * valid).sum() / (n_valid * pred.shape[-1])
+        # max(d_k, 1): an empty branch (a fixed-base arm has no mobility, d_mob = 0) adds 0, not NaN
+        return (sq * valid).sum() / (n_valid * max(pred.shape[-1], 1))

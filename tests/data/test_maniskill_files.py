@@ -168,3 +168,23 @@ def test_files_of_different_robots_are_not_mixed(tmp_path: Path) -> None:
     with pytest.raises(DemoFormatError, match="embodiment fetch differs") as err:
         make_demo_buffer([a, b], cache_dir=tmp_path / "c", progress=False)
     assert err.value.path == str(b)
+
+
+def test_a_fixed_base_arm_buffer_trains_the_state_policy(tmp_path: Path) -> None:
+    """Panda has no mobility branch (d_mob = 0): the coupled loss is finite, its mobile term 0."""
+    from mopa_rl.models import MLPConfig, PolicyConfig, make_policy
+    from mopa_rl.objectives import CoupledFlowMatchingLoss
+
+    path, _ = record(tmp_path, "PickCube-v1", "panda", "state_dict", "pd_ee_delta_pose")
+    buf = make_demo_buffer(path, cache_dir=tmp_path / "cache", progress=False, batch_size=8)
+    cfg = PolicyConfig(
+        architecture="state_mlp",
+        mlp=MLPConfig(width=32, depth=2),
+        embodiment=buf.meta.embodiment,
+        state_dim=buf.meta.state_dim,
+    )
+    policy = make_policy(cfg, norm_stats=buf.norm_stats)
+    loss = CoupledFlowMatchingLoss(policy, generator=torch.Generator().manual_seed(0))
+    out = loss(buf.sample())
+    assert torch.isfinite(out["loss"]) and out["loss_mob"].item() == 0.0
+    out["loss"].backward()
