@@ -58,13 +58,25 @@ class QuickstartConfig:
 ConfigStore.instance().store(name="quickstart_schema", node=QuickstartConfig)
 
 
+#: In a checkout the stages run as ``python scripts/NAME.py`` from the repository root (what the
+#: README shows); from an installed wheel (no pyproject.toml beside the scripts) as the console
+#: commands' modules, from the caller's folder.
+CHECKOUT = (ROOT / "pyproject.toml").is_file()
+COMMANDS = {"make_demos.py": "mopa-demos", "train.py": "mopa-train", "evaluate.py": "mopa-evaluate"}
+
+
 def _stage(title: str, args: list[str]) -> float:
-    """Run one script as a user would; returns its wall time."""
-    cmd = [sys.executable, *args]
-    shown = " ".join(["python", *[a if " " not in a else repr(a) for a in args]])
+    """Run one script (``args[0]`` is ``scripts/NAME.py``) as a user would; returns its wall time."""
+    script, rest = Path(args[0]).name, args[1:]
+    if CHECKOUT:
+        cmd, head, cwd = [sys.executable, *args], ["python", args[0]], ROOT
+    else:
+        module = f"mopa_rl.scripts.{script.removesuffix('.py')}"
+        cmd, head, cwd = [sys.executable, "-m", module, *rest], [COMMANDS[script]], None
+    shown = " ".join([*head, *[a if " " not in a else repr(a) for a in rest]])
     print(f"\n[quickstart] {title}\n[quickstart] $ {shown}", flush=True)
     t = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.run(cmd, cwd=cwd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     if proc.returncode != 0:
         raise SystemExit(f"[quickstart] stage failed ({proc.returncode}): {shown}")
     return time.perf_counter() - t

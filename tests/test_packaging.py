@@ -240,7 +240,11 @@ def test_the_wheel_runs_its_commands_outside_the_checkout(tmp_path: Path) -> Non
     assert "batch_size: 32" in job and "steps: 4000" in job
     assert "pkg://mopa_rl.configs" in run("mopa-evaluate", "--info", "searchpath")
     assert "checkpoint: null" in run("mopa-evaluate", "--cfg", "job")
-    for command in ("mopa-demos", "mopa-dagger", "mopa-quickstart", "mopa-serve"):
+    for command in ("mopa-dagger", "mopa-quickstart", "mopa-serve"):
         assert "== Config ==" in run(command, "--help")
     assert "usage: mopa-compare" in run("mopa-compare", "--help")
+    # mopa-quickstart's stages: the installed modules, not a checkout's scripts/ folder.
+    code = "import mopa_rl.scripts.quickstart as q; print(q.CHECKOUT)"
+    assert run(str(py), "-c", code).strip() == "False"
+    assert "== Config ==" in run(str(py), "-m", "mopa_rl.scripts.make_demos", "--help")
     assert not list(outside.iterdir())  # --help and --cfg wrote nothing
