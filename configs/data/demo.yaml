@@ -21,3 +21,5 @@ stats_reservoir: 131072
 rebuild: false
 num_workers: 0
 progress: true
+lerobot_mapping: {}
+lerobot_backend: pyarrow
