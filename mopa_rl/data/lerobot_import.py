@@ -245,6 +245,8 @@ def ensure_lerobot_entry(
         backend: ``"pyarrow"`` (our reader) or ``"lerobot"`` (the ``lerobot`` package).
         Others: as in :func:`~mopa_rl.data.factory.make_demo_buffer`.
     """
+    if backend not in ("pyarrow", "lerobot"):
+        raise ValueError(f"backend={backend!r}: expected 'pyarrow' or 'lerobot'")
     src = Path(root).expanduser().resolve()
     reader = LeRobotDatasetReader(src)
     emb = _embodiment(embodiment, reader.info)

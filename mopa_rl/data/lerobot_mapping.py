@@ -58,12 +58,24 @@ class LeRobotMapping:
     action_space: Literal["auto", "whole_body", "native"] = "auto"
     state_dim: int | None = None
 
+    def __post_init__(self) -> None:
+        if self.action_space not in ("auto", "whole_body", "native"):
+            raise ValueError(
+                f"action_space={self.action_space!r}: expected auto, whole_body or native"
+            )
+
     @classmethod
     def from_any(cls, spec: LeRobotMapping | Mapping[str, Any] | None) -> LeRobotMapping:
         if spec is None:
             return cls()
         if isinstance(spec, LeRobotMapping):
             return spec
+        names = set(cls.__dataclass_fields__)
+        unknown = sorted(set(spec) - names)
+        if unknown:
+            raise ValueError(
+                f"unknown LeRobot mapping field(s) {unknown}; expected some of {sorted(names)}"
+            )
         return cls(**{k: (dict(v) if k == "cameras" else v) for k, v in spec.items()})
 
     def camera_feature(self, camera: str) -> str:

@@ -221,6 +221,10 @@ def test_import_names_the_feature_that_does_not_fit(tmp_path: Path) -> None:
         make_demo_buffer(
             root, embodiment="fetch", cameras=[], lerobot_mapping={"state_dim": 42}, **kw
         )
+    with pytest.raises(ValueError, match="action_space='joint'"):
+        make_demo_buffer(root, embodiment="fetch", lerobot_mapping={"action_space": "joint"}, **kw)
+    with pytest.raises(ValueError, match=r"unknown LeRobot mapping field\(s\) \['camera'\]"):
+        make_demo_buffer(root, embodiment="fetch", lerobot_mapping={"camera": {}}, **kw)
     assert not (tmp_path / "c").exists()  # refused before any conversion started
 
 
