@@ -68,6 +68,14 @@ def _decode_png(cell: dict[str, Any] | None, root: Path, where: str) -> np.ndarr
     return np.asarray(image.convert("RGB"))
 
 
+def _numeric(column: pa.ChunkedArray, dtype: str, t: int) -> np.ndarray:
+    """A numeric column as ``(T,)`` or ``(T, D)``, without going through Python objects."""
+    array = column.combine_chunks()
+    if pa.types.is_fixed_size_list(array.type) or pa.types.is_list(array.type):
+        return array.flatten().to_numpy(zero_copy_only=False).astype(dtype).reshape(t, -1)
+    return array.to_numpy(zero_copy_only=False).astype(dtype)
+
+
 class LeRobotDatasetReader:
     """A LeRobot v3.0 dataset folder (``meta/``, ``data/``, ``videos/``).
 
@@ -151,7 +159,7 @@ class LeRobotDatasetReader:
                 cells = table[key].to_pylist()
                 frames[key] = np.stack([_decode_png(c, self.root, key) for c in cells])
             else:
-                frames[key] = np.asarray(table[key].to_pylist(), dtype=dtype)
+                frames[key] = _numeric(table[key], dtype, t)
         missing = sorted(set(table["task_index"].to_pylist()) - set(self.tasks))
         if missing:
             raise LeRobotFormatError(path, f"task_index {missing} not in meta/tasks.parquet")
