@@ -4,8 +4,9 @@
 lands here. The dataset is converted once into a cache entry of exactly the layout
 :func:`~mopa_rl.data.factory.make_demo_buffer` builds from trajectory files (a memory-mapped
 TorchRL ``LazyMemmapStorage`` plus ``meta.json`` and ``norm_stats.json``, committed by one rename:
-:mod:`mopa_rl.data.cache`), which the factory then opens with :func:`~mopa_rl.data.factory.open_demo_buffer`. So
-sampling, chunking, appending (DAgger) and resuming behave as for any other demo buffer.
+:mod:`mopa_rl.data.cache`), which the factory then opens with
+:func:`~mopa_rl.data.factory.open_demo_buffer`. So sampling, chunking, appending (DAgger) and
+resuming behave as for any other demo buffer.
 
 Readers (``backend``): ``"pyarrow"`` (default, :mod:`mopa_rl.data.lerobot_reader`) needs only
 the ``lerobot`` extra; ``"lerobot"`` reads through the ``lerobot`` package (and TorchRL's
