@@ -11,6 +11,10 @@ instruction, one is derived from the name by this rule:
 2. ``<Prefix>-<VerbObject>-v<N>`` (an env id): the middle part is split at capitals
    (``PickApple`` -> verb "pick", object "apple") and filled the same way.
 3. Anything else: the name's words, lower-cased (``stack_cubes`` -> "stack cubes").
+
+The suffixes of ManiSkill's ``replay_trajectory`` output (``<name>.<obs_mode>.<control_mode>.<backend>``)
+are dropped first, and a built-in id has no prefix (``PickCube-v1.state.pd_joint_delta_pos.physx_cpu``
+-> "pick up the cube").
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ VERB_TEMPLATES: dict[str, str] = {
     "close": "close the {obj}",
     "navigate": "navigate to the {obj}",
 }
-_ENV_ID = re.compile(r"^[A-Za-z0-9]+-(?P<task>[A-Za-z0-9]+)-v\d+$")
+_ENV_ID = re.compile(r"^(?:[A-Za-z0-9]+-)?(?P<task>[A-Za-z0-9]+)-v\d+$")
 _YCB_PREFIX = re.compile(r"^\d+_")
 
 
@@ -46,6 +50,7 @@ def _words(text: str) -> str:
 def instruction_from_skill(skill: str) -> str:
     """Natural-language instruction for a skill name (rule in the module docstring)."""
     verb, _, target = skill.rpartition("/")
+    target = target.split(".", 1)[0]
     if verb.lower() in VERB_TEMPLATES and target:
         obj = _words(_YCB_PREFIX.sub("", target))
         return VERB_TEMPLATES[verb.lower()].format(obj=obj)

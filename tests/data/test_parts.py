@@ -84,6 +84,13 @@ def test_streaming_stats_match_numpy_and_bound_the_quantile_rank_error() -> None
         ("out/MiniHAB-PickApple-v0.h5", "MiniHAB-PickApple-v0", "pick up the apple"),
         ("out/MiniHAB-OpenDrawer-v0.h5", "MiniHAB-OpenDrawer-v0", "open the drawer"),
         ("out/stack_two_cubes.h5", "stack_two_cubes", "stack two cubes"),
+        # ManiSkill's files: a built-in id, and replay_trajectory's output suffixes
+        ("demos/PickCube-v1.h5", "PickCube-v1", "pick up the cube"),
+        (
+            "d/MiniHAB-CloseDrawer-v0.state.pd_joint_delta_pos.physx_cpu.h5",
+            "MiniHAB-CloseDrawer-v0.state.pd_joint_delta_pos.physx_cpu",
+            "close the drawer",
+        ),
     ],
 )
 def test_skill_names_and_derived_instructions(path: str, skill: str, instruction: str) -> None:
