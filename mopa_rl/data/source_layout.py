@@ -28,7 +28,7 @@ from mopa_rl.data.mshab_reader import _load_json, _open_h5
 from mopa_rl.data.schema import STATE_FIELDS, StateBlock, StateLayout, mshab_state_layout
 from mopa_rl.embodiment import Embodiment, embodiment_for_controller, get_embodiment
 
-__all__ = ["SourceLayout", "resolve_source_layout"]
+__all__ = ["SourceLayout", "file_embodiment", "resolve_source_layout"]
 
 #: Groups of a dict observation that hold the state, in this order; ``sensor_*`` hold cameras.
 _STATE_GROUPS = ("agent", "extra")
