@@ -92,6 +92,8 @@ def test_from_pretrained_takes_an_old_run_and_its_ema_weights(tmp_path: Path) ->
     from mopa_rl.models import FlowPolicy
 
     run, raw, ema = _old_run(tmp_path / "run")
+    # A run's own config.json is the training config; the hub mixin must not feed it to __init__.
+    (run / "config.json").write_text(json.dumps({"model": {}, "embodiment": "x", "suite": "s"}))
     policy = StateMLPPolicy.from_pretrained(run)
     assert isinstance(policy, StateMLPPolicy) and not policy.training and _same(policy, ema)
     assert _same(FlowPolicy.from_pretrained(step_dir(run, 5), ema=False), raw)

@@ -206,9 +206,11 @@ class FlowPolicy(
         checkpoint or training run (:func:`mopa_rl.checkpoints.resolve`), else a hub repository
         id (downloaded with ``snapshot_download``). Returns the policy in eval mode; raises
         ``TypeError`` when the folder holds another class than ``cls``."""
-        # The mixin copies config.json entries named like __init__ arguments ("embodiment")
-        # into the keyword arguments; the folder itself is the source of truth for them.
-        model_kwargs.pop("embodiment", None)
+        # The mixin copies config.json entries named like __init__ arguments ("embodiment" of a
+        # policy folder; a run folder's config.json is the training config) into the keyword
+        # arguments; the policy folder itself is the source of truth for them.
+        for name in cls._hub_mixin_init_parameters:
+            model_kwargs.pop(name, None)
         if model_kwargs:
             raise TypeError(
                 f"{cls.__name__}.from_pretrained got unexpected arguments {sorted(model_kwargs)} "
