@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 export MS_ASSET_DIR ?= $(CURDIR)/.maniskill
 PYTEST_ARGS ?=
 
-.PHONY: setup test test-fast quickstart lint format bench-env clean
+.PHONY: setup test test-fast quickstart lint format bench-env wheel clean
 
 setup:
 	@bash scripts/setup.sh
@@ -31,5 +31,13 @@ format: setup
 bench-env: setup
 	$(PY) scripts/bench/env.py
 
+# dist/mopa_rl-<version>-py3-none-any.whl (configs inside; console commands mopa-train, ...):
+# install it with `pip install -c constraints.txt dist/mopa_rl-*.whl` after torch==2.13.0.
+# build/ is removed before and after: setuptools would otherwise ship stale files left in it.
+wheel: setup
+	rm -rf build
+	$(PY) -m pip wheel --no-deps --no-build-isolation -q -w dist .
+	rm -rf build
+
 clean:
-	rm -rf .pytest_cache .ruff_cache quickstart_out bench_out
+	rm -rf .pytest_cache .ruff_cache quickstart_out bench_out build dist
