@@ -16,6 +16,7 @@ append_dir: null
 append_shard_rows: 50000
 appended_fraction: 0.0
 embodiment: fetch
+state_layout: auto
 held_tolerance: 0.0001
 stats_reservoir: 131072
 rebuild: false
