@@ -101,9 +101,8 @@ class ServedPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         unbatched = tensordict.batch_dims == 0
         td = tensordict.unsqueeze(0) if unbatched else tensordict
-        man, mob = self._source().draw(
-            td.batch_size[0]
-        )  # the whole batch at once, as the policy does
+        # The whole batch in one draw, as the policy itself does: the same numbers per row.
+        man, mob = self._source().draw(td.batch_size[0])
         request = td.select(*self.in_keys).cpu()
         request.set(NOISE_MAN_KEY, man)
         request.set(NOISE_MOB_KEY, mob)

@@ -186,7 +186,11 @@ class PolicyClient:
             connect(url, max_size=MAX_MESSAGE_BYTES, open_timeout=timeout)
         )
         self._timeout = timeout
-        self.metadata: dict[str, Any] = unpack(self._ws.recv(timeout=timeout))
+        try:
+            self.metadata: dict[str, Any] = unpack(self._ws.recv(timeout=timeout))
+        except BaseException:
+            self._stack.close()
+            raise
 
     def infer(
         self,
