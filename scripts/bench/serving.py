@@ -12,7 +12,9 @@ own copy and splits the cores (``cores // W`` threads); ``server``: one copy in 
 (on the GPU where there is one) answers all of them in batches. Reported: aggregate requests/s,
 mean latency per request, the server's mean batch size, and the start-up (loading) time.
 (2) ``eval``: the evaluation loop (``run_episodes_parallel``, held-out seeds, W workers) on
-``skill`` with either kind of inference: episodes/s, and whether both gave the same outcomes.
+``skill`` with either kind of inference: episodes/s, whether both gave the same successes and
+episode lengths, and the largest difference in return (float rounding of batched kernels and of
+other thread counts can move a closed-loop episode a little).
 Prints markdown tables and writes them (plus JSON) to ``out``.
 """
 
@@ -187,12 +189,16 @@ def _policy_table(rows: list[dict[str, Any]], cfg: BenchServingConfig, cores: in
 
 # -- (2) the evaluation loop ---------------------------------------------------------------------
 def _eval_rows(cfg: BenchServingConfig, ckpt: str) -> list[dict[str, Any]]:
+    import torch
+
     from mopa_rl.eval.protocol import episode_plan
     from mopa_rl.eval.runner import PolicySpec, run_episodes_parallel
     from mopa_rl.serving import ServerOptions
 
     plan = episode_plan([cfg.skill], 1, cfg.episodes)
     spec = PolicySpec("checkpoint", ckpt)
+    if cfg.threads:  # the served copy's threads (the workers take cores // workers each)
+        torch.set_num_threads(cfg.threads)
     rows = []
     for workers in cfg.workers:
         outcomes = {}
@@ -205,11 +211,16 @@ def _eval_rows(cfg: BenchServingConfig, ckpt: str) -> list[dict[str, Any]]:
                 plan, spec, workers=workers, max_steps=cfg.max_steps, server=server
             )
             wall = time.perf_counter() - t0
-            outcomes[mode] = [(r.success, r.steps, round(r.ret, 3)) for r in res]
+            outcomes[mode] = res
             steps = sum(r.steps for r in res)
             rows.append({"workers": workers, "mode": mode, "episodes_per_s": len(res) / wall,
-                         "steps_per_s": steps / wall, "wall_s": wall})  # fmt: skip
-        rows[-1]["same_outcomes"] = outcomes["local"] == outcomes["server"]
+                         "steps_per_s": steps / wall, "wall_s": wall,
+                         "episodes": [[r.seed, r.success, r.steps, r.ret] for r in res]})  # fmt: skip
+        pairs = list(zip(outcomes["local"], outcomes["server"], strict=True))
+        rows[-1]["same_outcomes"] = all(
+            a.success == b.success and a.steps == b.steps for a, b in pairs
+        )
+        rows[-1]["max_return_diff"] = max(abs(a.ret - b.ret) for a, b in pairs)
     return rows
 
 
@@ -218,14 +229,16 @@ def _eval_table(rows: list[dict[str, Any]], cfg: BenchServingConfig) -> str:
         f"Evaluation loop, {cfg.skill}, {cfg.episodes} held-out episodes of at most "
         f"{cfg.max_steps} steps (wall time includes worker start-up and loading):",
         "",
-        "| workers | inference | episodes/s | env steps/s | wall (s) | same outcomes |",
-        "|---|---|---|---|---|---|",
+        "| workers | inference | episodes/s | env steps/s | wall (s) | same successes and steps "
+        "| largest return difference |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         same = {True: "yes", False: "no"}.get(r.get("same_outcomes"), "")
+        diff = f"{r['max_return_diff']:.2g}" if "max_return_diff" in r else ""
         lines.append(
             f"| {r['workers']} | {r['mode']} | {r['episodes_per_s']:.2f} | "
-            f"{r['steps_per_s']:.1f} | {r['wall_s']:.1f} | {same} |"
+            f"{r['steps_per_s']:.1f} | {r['wall_s']:.1f} | {same} | {diff} |"
         )
     return "\n".join(lines)
 
