@@ -10,6 +10,8 @@ entry (or which constant holds it still), which entries form each branch, which 
 A ManiSkill trajectory file names its robot (``env_info.env_kwargs.robot_uids``) and controller
 (each episode's ``control_mode``); :data:`CONTROLLER_EMBODIMENTS` maps that pair to an embodiment
 (Fetch, and ManiSkill's Panda with four controllers, as fixed-base arms with no mobility branch).
+:data:`MOPA_DUAL_ARM` is the paper's real robot (two arms, a lift, an omnidirectional base, three
+cameras; docs/robots.md), recorded as LeRobot data rather than driven through ManiSkill.
 
 This module imports no simulator: the data pipeline uses it to reduce recorded 13-D actions to the
 11-D whole-body action.
@@ -27,6 +29,7 @@ import torch
 __all__ = [
     "CONTROLLER_EMBODIMENTS",
     "FETCH",
+    "MOPA_DUAL_ARM",
     "PANDA_EMBODIMENTS",
     "Embodiment",
     "embodiment_for_controller",
@@ -53,6 +56,10 @@ class Embodiment:
             planar base joints); removed from ``qpos``/``qvel`` in the state.
         cameras: camera names the policy sees, in order.
         control_mode: the simulator controller this layout belongs to.
+        state_names: names of the proprioceptive state entries, when the embodiment fixes them
+            (a real robot's recording); empty when the data decides (Fetch: MS-HAB's 42-D layout,
+            ``mopa_rl.data.schema``). Left out of :meth:`to_dict` when empty, so the cache keys
+            and checkpoints of embodiments without it are unchanged.
     """
 
     name: str
@@ -65,6 +72,7 @@ class Embodiment:
     virtual_joints: tuple[str, ...] = ()
     cameras: tuple[str, ...] = ()
     control_mode: str = "pd_joint_delta_pos"
+    state_names: tuple[str, ...] = ()
     _source_index: torch.Tensor = field(init=False, repr=False, compare=False)
     _fill_values: torch.Tensor = field(init=False, repr=False, compare=False)
 
@@ -117,6 +125,11 @@ class Embodiment:
     def robot_action_dim(self) -> int:
         """Native controller action size (13 for Fetch)."""
         return len(self.robot_action_names)
+
+    @property
+    def state_dim(self) -> int | None:
+        """Size of the state the embodiment declares (``len(state_names)``); ``None``: the data's."""
+        return len(self.state_names) or None
 
     @property
     def d_man(self) -> int:
@@ -180,11 +193,14 @@ class Embodiment:
 
     # -- (de)serialisation --------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out = {
             f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
             for f in dataclasses.fields(self)
             if f.init
         }
+        if not self.state_names:  # keeps the dicts (cache keys, checkpoints) of older embodiments
+            del out["state_names"]
+        return out
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Embodiment:
@@ -265,7 +281,50 @@ PANDA_EMBODIMENTS: tuple[Embodiment, ...] = (
     ),
 )
 
-_REGISTRY: dict[str, Embodiment] = {"fetch": FETCH, **{e.name: e for e in PANDA_EMBODIMENTS}}
+
+def _side(side: str) -> tuple[str, ...]:
+    return (*(f"{side}_joint{i}" for i in range(1, 7)), f"{side}_gripper")
+
+
+_DUAL_ARM_ACTIONS = (*_side("left"), *_side("right"), "base_vx", "base_vy", "base_wz")
+
+#: The paper's real robot ("Real-World Experiments"): an omnidirectional base, a vertical lift, two
+#: 6-DoF arms with grippers and three cameras (head, left wrist, right wrist). The paper gives a
+#: 17-D whole-body action "including base velocities [v_x, v_y, omega_z]" but not its breakdown;
+#: two arms of 6 joints and a gripper (14) plus the base's 3 velocities is the only split of 17 that
+#: contains both arms, both grippers and the base, so the lift is *not* commanded per step (assumed:
+#: it is set per task and held; its height is in the state). Layout:
+#:
+#: - manipulation branch (14): ``left_joint1..6, left_gripper, right_joint1..6, right_gripper``
+#:   (joint position targets in rad, gripper opening);
+#: - mobility branch (3): ``base_vx, base_vy`` (m/s) and ``base_wz`` (rad/s) in the base frame.
+#:
+#: The robot's native action is the whole-body action (no held entries). The 18-D state is the
+#: measured arm joints and grippers (14, same order), the lift height (m) and the base's measured
+#: velocities (3). A deployment that also drives the lift is another embodiment (18-D actions).
+MOPA_DUAL_ARM = Embodiment(
+    name="mopa_dual_arm",
+    action_names=_DUAL_ARM_ACTIONS,
+    manip_indices=tuple(range(14)),
+    mobile_indices=(14, 15, 16),
+    robot_action_names=_DUAL_ARM_ACTIONS,
+    robot_action_source=tuple(range(17)),
+    cameras=("head", "left_wrist", "right_wrist"),
+    control_mode="joint_pos_base_vel",
+    state_names=(
+        *(f"{n}_pos" for n in _DUAL_ARM_ACTIONS[:14]),
+        "lift_height",
+        "base_vx",
+        "base_vy",
+        "base_wz",
+    ),
+)
+
+_REGISTRY: dict[str, Embodiment] = {
+    "fetch": FETCH,
+    MOPA_DUAL_ARM.name: MOPA_DUAL_ARM,
+    **{e.name: e for e in PANDA_EMBODIMENTS},
+}
 
 #: ``(robot uid, control mode) -> embodiment name``: how a ManiSkill trajectory file's
 #: ``env_info.env_kwargs.robot_uids`` and its episodes' ``control_mode`` pick the action layout
