@@ -152,13 +152,16 @@ class PolicyConfig:
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
     mlp: MLPConfig = field(default_factory=MLPConfig)
-    #: registry name of the embodiment (``mopa_rl.embodiment``): action split and cameras.
+    #: registry name of the embodiment (``mopa_rl.embodiment``: ``fetch``, ``mopa_dual_arm``, ...):
+    #: action split and cameras. In training the demos must be of the same embodiment.
     embodiment: str = "fetch"
     #: cameras the policy reads, in prompt order; ``None`` takes the embodiment's cameras.
     cameras: list[str] | None = None
     #: expected camera image size ``[H, W]`` (every camera).
     image_size: list[int] = field(default_factory=lambda: [128, 128])
-    state_dim: int = 42
+    #: proprioceptive state size; ``None``: the demos' in training (``scripts/train.py``), else the
+    #: embodiment's ``state_dim`` (:func:`mopa_rl.models.make_policy` resolves it).
+    state_dim: int | None = 42
     chunk_size: int = 4
     #: actions executed from each chunk before replanning.
     n_exec: int = 2
@@ -196,7 +199,7 @@ class PolicyConfig:
                 f"n_exec must be in [1, chunk_size={self.chunk_size}], got {self.n_exec}"
             )
         for name in ("queries_per_bank", "num_inference_steps", "chunk_size", "state_dim"):
-            if getattr(self, name) < 1:
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
     def to_dict(self) -> dict[str, Any]:

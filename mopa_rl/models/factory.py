@@ -4,6 +4,7 @@ the saved policy), a :class:`~mopa_rl.models.policy.MoPAPolicy` or the
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -46,9 +47,19 @@ def make_policy(
         norm_stats: ``{"state": NormStats, "action": NormStats}`` from the data pipeline;
             identity when omitted (e.g. before statistics exist).
         embodiment: overrides ``cfg.embodiment`` (an instance, or a registry name).
+
+    Raises:
+        ValueError: ``cfg.state_dim`` is ``None`` and the embodiment declares no state size.
     """
     cfg = to_policy_config(cfg)
     emb = get_embodiment(embodiment if embodiment is not None else cfg.embodiment)
+    if cfg.state_dim is None:
+        if emb.state_dim is None:
+            raise ValueError(
+                f"model.state_dim is null and embodiment {emb.name!r} declares no state size; "
+                "set model.state_dim (in training it comes from the demos)"
+            )
+        cfg = dataclasses.replace(cfg, state_dim=emb.state_dim)
     if cfg.architecture == "state_mlp":
         return StateMLPPolicy(cfg, emb, norm_stats)
     backbone, tokenizer = load_backbone(cfg.backbone)

@@ -48,9 +48,12 @@ def make_train_buffer(
     """The demo buffer; each rank draws its own stream (seed + rank).
 
     With ``model`` and ``data.cameras`` unset, the buffer stores the cameras the model reads:
-    none for the state-only baseline, so it neither converts nor samples pixels.
+    none for the state-only baseline, so it neither converts nor samples pixels. With
+    ``data.embodiment`` unset the demos are read as ``model.embodiment`` (``auto`` without a model).
     """
     kwargs = {k: v for k, v in asdict(cfg).items() if k not in ("dir", "paths")}
+    if kwargs["embodiment"] is None:
+        kwargs["embodiment"] = model.embodiment if model is not None else "auto"
     if kwargs["cameras"] is None and model is not None and model.architecture == "state_mlp":
         kwargs["cameras"] = []
     kwargs.update(
@@ -66,14 +69,34 @@ def make_train_buffer(
     return buffer
 
 
-def make_train_policy(cfg: TrainConfig, buffer: DemoReplayBuffer, ctx: DistContext) -> FlowPolicy:
-    """The policy, with the buffer's normalization statistics, on this rank's device."""
-    policy = make_policy(cfg.model, norm_stats=buffer.norm_stats)
-    state_dim = buffer.meta.state_dim
-    if state_dim != cfg.model.state_dim:
+def match_model_to_data(model: PolicyConfig, buffer: DemoReplayBuffer) -> None:
+    """Check ``model`` against the demos, in place: ``model.state_dim`` null takes the demos';
+    any other disagreement (embodiment, state size) is an error naming both values."""
+    meta = buffer.meta
+    if meta.embodiment != model.embodiment:
         raise ValueError(
-            f"model.state_dim={cfg.model.state_dim} but the demos' state has {state_dim} entries"
+            f"model.embodiment={model.embodiment!r} but the demos in {meta.path} are of embodiment "
+            f"{meta.embodiment!r}: set model.embodiment={meta.embodiment} (the data follows it) "
+            "or point data.dir at demos of that robot"
         )
+    if model.state_dim is None:
+        model.state_dim = meta.state_dim
+    elif model.state_dim != meta.state_dim:
+        raise ValueError(
+            f"model.state_dim={model.state_dim} but the demos' state in {meta.path} has "
+            f"{meta.state_dim} entries: set model.state_dim={meta.state_dim} "
+            "(or null to take the demos')"
+        )
+
+
+def make_train_policy(cfg: TrainConfig, buffer: DemoReplayBuffer, ctx: DistContext) -> FlowPolicy:
+    """The policy, with the buffer's normalization statistics, on this rank's device.
+
+    ``cfg.model`` is first matched to the demos (:func:`match_model_to_data`), so the run's
+    recorded config holds the state size it was built with.
+    """
+    match_model_to_data(cfg.model, buffer)
+    policy = make_policy(cfg.model, norm_stats=buffer.norm_stats)
     return policy.to(ctx.device)
 
 

@@ -59,7 +59,10 @@ class TrainDataConfig(DemoBufferConfig):
 
     paths: list[str] = field(default_factory=list)
     dir: str | None = None
-    """Folder of ``.h5`` demo files (added to ``paths``)."""
+    """Folder of ``.h5`` demo files or a LeRobot dataset folder (added to ``paths``)."""
+    embodiment: str | None = None
+    """Registry name, ``auto`` (from the files), or null: ``model.embodiment`` (the data follows
+    the model, so ``model.embodiment=mopa_dual_arm`` alone selects a robot)."""
 
 
 @dataclass
