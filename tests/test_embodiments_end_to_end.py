@@ -5,6 +5,9 @@ executed chunk-wise and served; the ablation variants train on the 17-D data too
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -255,3 +258,39 @@ def test_the_server_answers_the_dual_arm_robot_and_names_bad_requests(runs) -> N
         ):
             client.infer(fetch_cams, good["state"], TASKS[0])
         assert np.array_equal(client.infer(**good, seed=3)["chunk"], out["chunk"])  # serves on
+
+
+def test_scripts_train_takes_the_robot_from_one_config_value(data, cache, tmp_path) -> None:
+    """The command line a user types: a LeRobot folder and ``model.embodiment``; a forgotten
+    state size is an error that says which value to pass."""
+    out = tmp_path / "run"
+    base = [
+        sys.executable,
+        str(ROOT / "scripts" / "train.py"),
+        f"data.dir={data['mopa_dual_arm']}",
+        f"data.cache_dir={cache}",
+        f"model.image_size=[{SIDE},{SIDE}]",
+        "data.batch_size=4",
+        "train.steps=1",
+        "train.progress=false",
+        "train.threads=1",
+        "train.device=cpu",
+        "model.embodiment=mopa_dual_arm",
+    ]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    bad = subprocess.run(
+        [*base, f"out={tmp_path / 'bad'}"], capture_output=True, text=True, env=env, timeout=300
+    )
+    assert bad.returncode != 0
+    assert "model.state_dim=42 but the demos' state" in bad.stderr
+    assert "set model.state_dim=18" in bad.stderr
+    ok = subprocess.run(
+        [*base, "model.state_dim=null", f"out={out}"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert ok.returncode == 0, ok.stderr[-3000:]
+    policy = load_trained_policy(out)
+    assert policy.embodiment == MOPA_DUAL_ARM and policy.cfg.state_dim == 18
