@@ -115,8 +115,9 @@ def _train_cfg(demos: Path, cache: Path, out: Path, *overrides: str):
 
 
 def _robot_overrides(name: str) -> list[str]:
-    # Fetch is the presets' default; another robot is named, and its state size taken from data.
-    return [] if name == "fetch" else [f"model.embodiment={name}", "model.state_dim=null"]
+    # Fetch is the presets' default; the dual-arm robot has an experiment preset (its embodiment,
+    # its state size from the data); the command-line values above still win.
+    return [] if name == "fetch" else [f"experiment={name}"]
 
 
 @pytest.fixture(scope="module")
