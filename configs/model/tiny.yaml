@@ -6,10 +6,10 @@ defaults:
   - mopa_schema
   - _self_
 
-embodiment: fetch
+embodiment: fetch        # or mopa_dual_arm (docs/robots.md); the demos must be of this robot
 cameras: null            # null = the embodiment's cameras (fetch_head, fetch_hand)
 image_size: [128, 128]
-state_dim: 42
+state_dim: 42             # Fetch's MS-HAB state; null = the demos' (training), e.g. experiment=mopa_dual_arm
 chunk_size: 4            # H
 n_exec: 2                # actions run per chunk before replanning
 num_inference_steps: 4   # Euler steps N

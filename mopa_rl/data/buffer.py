@@ -4,9 +4,10 @@
 :mod:`mopa_rl.data.cache`) and returns a :class:`DemoReplayBuffer`, a TorchRL
 :class:`~torchrl.data.TensorDictReplayBuffer` whose ``sample()`` gives ``(B,)`` TensorDicts with
 
-- ``("observation", "image", <cam>)`` ``uint8 (B, 3, H, W)``, ``("observation", "state")``
-  ``float32 (B, 42)``, ``"action"`` ``float32 (B, 11)`` (the step's own action);
-- ``("vla_action", "chunk")`` ``float32 (B, H, 11)`` and ``"action_is_pad"`` ``bool (B, H)``;
+- ``("observation", "image", <cam>)`` ``uint8 (B, 3, H, W)`` for the embodiment's cameras,
+  ``("observation", "state")`` ``float32 (B, S)``, ``"action"`` ``float32 (B, A)`` (the step's own
+  whole-body action; Fetch on MS-HAB: S = 42, A = 11; the dual-arm robot: S = 18, A = 17);
+- ``("vla_action", "chunk")`` ``float32 (B, H, A)`` and ``"action_is_pad"`` ``bool (B, H)``;
 - ``"language_instruction"`` (a ``NonTensorStack`` of ``B`` strings), ``"instruction_id"``,
   ``"skill_id"``, ``"episode_id"``, ``"step_index"`` (trace a sample with
   :meth:`DemoReplayBuffer.trace`), ``"terminated"``/``"truncated"``/``"done"``/``"success"``/``"fail"``
@@ -119,7 +120,7 @@ class DemoReplayBuffer(TensorDictReplayBuffer):
     # -- tables -----------------------------------------------------------------------------
     @property
     def norm_stats(self) -> dict[str, NormStats]:
-        """``{"state": NormStats (42,), "action": NormStats (11,)}`` of the converted demos."""
+        """``{"state": NormStats (S,), "action": NormStats (A,)}`` of the converted demos."""
         return self.meta.norm_stats
 
     @property
@@ -217,7 +218,7 @@ class DemoReplayBuffer(TensorDictReplayBuffer):
         """Add one episode of ``T`` steps; returns its ``episode_id``. Needs ``append_dir``.
 
         ``td`` holds ``("observation", "image", <cam>)`` ``uint8 (T, 3, H, W)``,
-        ``("observation", "state")`` ``(T, 42)`` and ``"action"`` ``(T, 11)`` (e.g. demonstrator
+        ``("observation", "state")`` ``(T, S)`` and ``"action"`` ``(T, A)`` (e.g. demonstrator
         labels of visited states), optionally ``terminated``/``truncated``/``success``/``fail`` ``bool (T,)``.
         Normalization statistics stay those of the converted demos.
         """
