@@ -295,3 +295,19 @@ def test_scripts_train_takes_the_robot_from_one_config_value(data, cache, tmp_pa
     assert ok.returncode == 0, ok.stderr[-3000:]
     policy = load_trained_policy(out)
     assert policy.embodiment == MOPA_DUAL_ARM and policy.cfg.state_dim == 18
+
+
+def test_the_state_only_baseline_trains_on_the_17d_data_without_pixels(data, cache) -> None:
+    buf = make_demo_buffer(
+        data["mopa_dual_arm"], cache_dir=cache, batch_size=4, cameras=[], progress=False
+    )
+    assert buf.meta.cameras == ()
+    cfg = PolicyConfig(architecture="state_mlp", embodiment="mopa_dual_arm", state_dim=None)
+    match_model_to_data(cfg, buf)
+    policy = make_policy(cfg, norm_stats=buf.norm_stats)
+    out = CoupledFlowMatchingLoss(policy, generator=torch.Generator().manual_seed(0))(buf.sample())
+    out["loss"].backward()
+    assert torch.isfinite(out["loss"]) and policy.cfg.state_dim == 18
+    with torch.no_grad():
+        chunk = policy(buf.sample().exclude(ACTION_CHUNK_KEY))[ACTION_CHUNK_KEY]
+    assert chunk.shape == (4, 4, 17)
