@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from mopa_rl.data import make_demo_buffer
 from mopa_rl.data.lerobot_writer import LeRobotDatasetWriter
 from mopa_rl.data.synthetic import write_synthetic_file
 from mopa_rl.embodiment import FETCH, MOPA_DUAL_ARM, Embodiment
+from mopa_rl.eval.runner import check_policy_fits_env
 from mopa_rl.keys import ACTION_CHUNK_KEY, ACTION_KEY
 from mopa_rl.models import FlowPolicy, PolicyConfig, make_chunk_executor, make_policy
 from mopa_rl.models.variants import ablation_configs
@@ -311,3 +313,13 @@ def test_the_state_only_baseline_trains_on_the_17d_data_without_pixels(data, cac
     with torch.no_grad():
         chunk = policy(buf.sample().exclude(ACTION_CHUNK_KEY))[ACTION_CHUNK_KEY]
     assert chunk.shape == (4, 4, 17)
+
+
+def test_evaluating_a_policy_in_another_robots_simulation_names_both(runs) -> None:
+    fetch_env = SimpleNamespace(
+        env_id="MiniHAB-PickApple-v0", embodiment=FETCH, cameras=FETCH.cameras
+    )
+    check_policy_fits_env(load_trained_policy(runs["fetch"]), fetch_env)  # fits: no error
+    dual = load_trained_policy(runs["mopa_dual_arm"])
+    with pytest.raises(ValueError, match=r"'mopa_dual_arm' \(17-D actions\) .* 'fetch' \(11-D\)"):
+        check_policy_fits_env(dual, fetch_env)

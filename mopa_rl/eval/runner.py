@@ -95,6 +95,30 @@ def _load_actor(spec: PolicySpec, device: str) -> Any:
     return policy
 
 
+def check_policy_fits_env(policy: Any, env: Any) -> None:
+    """A policy of another robot than the env's fails here, naming both, not deep in a step.
+
+    Raises:
+        ValueError: the whole-body action names differ, or a camera the policy reads is not one
+            the env renders (e.g. a ``mopa_dual_arm`` checkpoint in a Fetch simulation).
+    """
+    emb, env_emb = getattr(policy, "embodiment", None), getattr(env, "embodiment", None)
+    if emb is None or env_emb is None:  # a wrapper that does not say (served copies): not checked
+        return
+    if tuple(emb.action_names) != tuple(env_emb.action_names):
+        raise ValueError(
+            f"the policy acts for embodiment {emb.name!r} ({emb.action_dim}-D actions) but env "
+            f"{getattr(env, 'env_id', env)!r} is {env_emb.name!r} ({env_emb.action_dim}-D); a "
+            "robot without a simulator is run through the policy server (docs/robots.md)"
+        )
+    missing = [c for c in getattr(policy, "cameras", ()) if c not in getattr(env, "cameras", ())]
+    if missing:
+        raise ValueError(
+            f"the policy reads camera(s) {missing} that env {getattr(env, 'env_id', env)!r} does "
+            f"not render (it has {list(env.cameras)})"
+        )
+
+
 def _actor_for(
     env: Any, policy: Any, n_exec: int | None, assist: PolicySpec | None = None
 ) -> tuple[Callable[[Any], Any], Callable[[int], None]]:
@@ -105,6 +129,7 @@ def _actor_for(
     if policy is None:
         demonstrator = make_demonstrator(env)
         return demonstrator, lambda seed: None
+    check_policy_fits_env(policy, env)
     executor = make_chunk_executor(policy, n_exec)
     if assist is not None and assist.assisted:
         return _assisted(executor, make_demonstrator(env), policy, assist)
