@@ -85,3 +85,26 @@ def test_wrong_action_sizes_are_refused() -> None:
         FETCH.to_robot_action(torch.zeros(2, 13))
     with pytest.raises(ValueError, match="expected native actions of size 13"):
         FETCH.from_robot_action(torch.zeros(2, 11))
+
+
+def test_the_dual_arm_robot_splits_arms_from_base_velocities() -> None:
+    from mopa_rl.embodiment import MOPA_DUAL_ARM as R
+
+    assert get_embodiment("mopa_dual_arm") is R
+    assert (R.action_dim, R.d_man, R.d_mob, R.robot_action_dim, R.state_dim) == (17, 14, 3, 17, 18)
+    assert R.held_indices == () and R.cameras == ("head", "left_wrist", "right_wrist")
+    a = torch.randn(2, 4, 17, generator=torch.Generator().manual_seed(0))
+    man, mob = R.split(a)
+    assert R.action_names[6] == "left_gripper" and R.action_names[13] == "right_gripper"
+    assert list(R.action_names[14:]) == ["base_vx", "base_vy", "base_wz"]
+    torch.testing.assert_close(mob, a[..., 14:])
+    torch.testing.assert_close(R.merge(man, mob), a)
+    assert torch.equal(R.to_robot_action(a), a)  # native = whole-body
+    assert "lift_height" in R.state_names and "lift" not in " ".join(R.action_names)
+    assert Embodiment.from_dict(R.to_dict()) == R
+
+
+def test_state_names_stay_out_of_older_embodiments_dicts() -> None:
+    # Cache keys and checkpoints hash/record to_dict(): Fetch's must not change with the new field.
+    assert "state_names" not in FETCH.to_dict() and FETCH.state_dim is None
+    assert Embodiment.from_dict(FETCH.to_dict()) == FETCH

@@ -323,3 +323,10 @@ def test_evaluating_a_policy_in_another_robots_simulation_names_both(runs) -> No
     dual = load_trained_policy(runs["mopa_dual_arm"])
     with pytest.raises(ValueError, match=r"'mopa_dual_arm' \(17-D actions\) .* 'fetch' \(11-D\)"):
         check_policy_fits_env(dual, fetch_env)
+
+
+def test_make_policy_takes_a_null_state_size_from_the_embodiment_or_says_what_to_set() -> None:
+    cfg = PolicyConfig(architecture="state_mlp", embodiment="mopa_dual_arm", state_dim=None)
+    assert make_policy(cfg).cfg.state_dim == 18
+    with pytest.raises(ValueError, match=r"model.state_dim is null and embodiment 'fetch'"):
+        make_policy(PolicyConfig(architecture="state_mlp", state_dim=None))
