@@ -5,6 +5,7 @@ executed chunk-wise and served; the ablation variants train on the 17-D data too
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from tensordict import NonTensorStack, TensorDict
 
 from mopa_rl.checkpoints import load_trained_policy, run_config
 from mopa_rl.data import make_demo_buffer
+from mopa_rl.data.lerobot_export import export_lerobot
 from mopa_rl.data.lerobot_writer import LeRobotDatasetWriter
 from mopa_rl.data.synthetic import write_synthetic_file
 from mopa_rl.embodiment import FETCH, MOPA_DUAL_ARM, Embodiment
@@ -330,3 +332,18 @@ def test_make_policy_takes_a_null_state_size_from_the_embodiment_or_says_what_to
     assert make_policy(cfg).cfg.state_dim == 18
     with pytest.raises(ValueError, match=r"model.state_dim is null and embodiment 'fetch'"):
         make_policy(PolicyConfig(architecture="state_mlp", state_dim=None))
+
+
+def test_the_dual_arm_buffer_exports_to_lerobot_and_back_with_its_names(
+    data, cache, tmp_path
+) -> None:
+    buf = make_demo_buffer(data["mopa_dual_arm"], cache_dir=cache, batch_size=4, progress=False)
+    out = export_lerobot(buf, tmp_path / "again")
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["robot_type"] == "mopa_dual_arm"
+    assert info["features"]["observation.state"]["names"] == list(MOPA_DUAL_ARM.state_names)
+    assert info["features"]["action"]["names"] == list(MOPA_DUAL_ARM.action_names)
+    back = make_demo_buffer(out, cache_dir=tmp_path / "cache", batch_size=4, progress=False)
+    rows, again = buf.storage.get(torch.arange(24)), back.storage.get(torch.arange(24))
+    for key in (ACTION_KEY, ("observation", "state"), ("observation", "image", "left_wrist")):
+        assert torch.equal(rows.get(key), again.get(key)), key

@@ -25,13 +25,17 @@ from mopa_rl.data.lerobot_mapping import FLAG_FEATURES
 from mopa_rl.data.lerobot_writer import LeRobotDatasetWriter
 from mopa_rl.data.metadata import DemoMetadata
 from mopa_rl.data.schema import STATE_DIM, STATE_FIELDS
-from mopa_rl.embodiment import get_embodiment
+from mopa_rl.embodiment import Embodiment, get_embodiment
 from mopa_rl.keys import ACTION_KEY, STATE_KEY, image_key
 
 __all__ = ["export_lerobot", "lerobot_features"]
 
 
-def _state_names(dim: int) -> list[str] | None:
+def _state_names(dim: int, emb: Embodiment | None) -> list[str] | None:
+    """The embodiment's state names when it declares them (a real robot's), MS-HAB's for its
+    42-D layout, else none."""
+    if emb is not None and emb.state_dim == dim:
+        return list(emb.state_names)
     if dim != STATE_DIM:
         return None
     return [f"{f.name}.{i}" for f in STATE_FIELDS for i in range(f.dim)]
@@ -46,15 +50,16 @@ def lerobot_features(meta: DemoMetadata, *, video: bool) -> dict[str, dict[str, 
             "shape": [*meta.image_hw, 3],
             "names": ["height", "width", "channels"],
         }
+    try:
+        emb: Embodiment | None = get_embodiment(meta.embodiment)
+    except KeyError:  # an embodiment registered only in the process that built the buffer
+        emb = None
     features["observation.state"] = {
         "dtype": "float32",
         "shape": [meta.state_dim],
-        "names": _state_names(meta.state_dim),
+        "names": _state_names(meta.state_dim, emb),
     }
-    try:
-        names = list(get_embodiment(meta.embodiment).action_names)
-    except KeyError:  # an embodiment registered only in the process that built the buffer
-        names = None
+    names = list(emb.action_names) if emb is not None else None
     if names is not None and len(names) != meta.action_dim:
         names = None
     features["action"] = {"dtype": "float32", "shape": [meta.action_dim], "names": names}
