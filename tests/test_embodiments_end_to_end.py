@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -22,6 +23,7 @@ from tensordict import NonTensorStack, TensorDict
 from mopa_rl.checkpoints import load_trained_policy, run_config
 from mopa_rl.data import make_demo_buffer
 from mopa_rl.data.lerobot_export import export_lerobot
+from mopa_rl.data.lerobot_mapping import LeRobotMappingError
 from mopa_rl.data.lerobot_writer import LeRobotDatasetWriter
 from mopa_rl.data.synthetic import write_synthetic_file
 from mopa_rl.embodiment import FETCH, MOPA_DUAL_ARM, Embodiment
@@ -41,20 +43,25 @@ EMBODIMENTS = {"fetch": FETCH, "mopa_dual_arm": MOPA_DUAL_ARM}
 TASKS = ("put the fruit into the bowl", "open the microwave door")
 
 
-def write_dual_arm_recording(root: Path, lengths: tuple[int, ...], seed: int = 0) -> Path:
+def write_dual_arm_recording(
+    root: Path,
+    lengths: tuple[int, ...],
+    seed: int = 0,
+    *,
+    state_dim: int = MOPA_DUAL_ARM.state_dim,
+    cameras: tuple[str, ...] = MOPA_DUAL_ARM.cameras,
+) -> Path:
     """A LeRobot v3.0 dataset as the real robot's recorder writes it: three camera streams, the
-    18-D state, the 17-D whole-body action (named as the embodiment names them), ``next.done``."""
+    18-D state, the 17-D whole-body action (named as the embodiment names them), ``next.done``.
+    ``state_dim``/``cameras``: a recording that does not fit (the bad-input tests)."""
     emb = MOPA_DUAL_ARM
+    names = list(emb.state_names) if state_dim == emb.state_dim else None
     feats = {
         **{
             f"observation.images.{cam}": {"dtype": "image", "shape": [SIDE, SIDE, 3], "names": None}
-            for cam in emb.cameras
+            for cam in cameras
         },
-        "observation.state": {
-            "dtype": "float32",
-            "shape": [emb.state_dim],
-            "names": list(emb.state_names),
-        },
+        "observation.state": {"dtype": "float32", "shape": [state_dim], "names": names},
         "action": {"dtype": "float32", "shape": [emb.action_dim], "names": list(emb.action_names)},
         "next.done": {"dtype": "bool", "shape": [1], "names": None},
     }
@@ -65,10 +72,10 @@ def write_dual_arm_recording(root: Path, lengths: tuple[int, ...], seed: int = 0
             done[-1] = True
             frames = {
                 f"observation.images.{cam}": rng.integers(0, 256, (t, SIDE, SIDE, 3), np.uint8)
-                for cam in emb.cameras
+                for cam in cameras
             }
             frames |= {
-                "observation.state": rng.normal(size=(t, emb.state_dim)).astype(np.float32),
+                "observation.state": rng.normal(size=(t, state_dim)).astype(np.float32),
                 "action": rng.normal(size=(t, emb.action_dim)).astype(np.float32),
                 "next.done": done,
             }
@@ -347,3 +354,18 @@ def test_the_dual_arm_buffer_exports_to_lerobot_and_back_with_its_names(
     rows, again = buf.storage.get(torch.arange(24)), back.storage.get(torch.arange(24))
     for key in (ACTION_KEY, ("observation", "state"), ("observation", "image", "left_wrist")):
         assert torch.equal(rows.get(key), again.get(key)), key
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        ({"cameras": ("head", "left_wrist")}, "'observation.images.right_wrist'"),
+        ({"state_dim": 11}, "has 11 entries; embodiment 'mopa_dual_arm' expects 18"),
+    ],
+)
+def test_a_recording_that_does_not_fit_the_robot_names_the_feature(
+    change: dict, words: str, tmp_path: Path
+) -> None:
+    root = write_dual_arm_recording(tmp_path / "bad", (3, 2), **change)
+    with pytest.raises(LeRobotMappingError, match=re.escape(words)):
+        make_demo_buffer(root, cache_dir=tmp_path / "cache", progress=False)

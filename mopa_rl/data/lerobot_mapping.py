@@ -7,7 +7,8 @@ the instruction as the ``task``, and the per-step flags as ``next.done``, ``next
 
 Import reads the dataset's ``info.json`` features, never assuming Fetch: each of the embodiment's
 cameras is found under ``observation.images.<camera>`` (or where :attr:`LeRobotMapping.cameras`
-says), the state width comes from the dataset, and the action is either the whole-body action
+says), the state width comes from the dataset (and must be the embodiment's ``state_dim`` when it
+declares one), and the action is either the whole-body action
 (``embodiment.action_dim`` entries) or the robot's native one (``robot_action_dim``, reduced with
 ``embodiment.from_robot_action``). A mismatch raises :class:`LeRobotMappingError` naming the feature.
 """
@@ -193,6 +194,12 @@ def resolve_layout(
         raise LeRobotMappingError(
             f"{where}: feature {mapping.state_key!r} has {state_dim} entries, expected "
             f"state_dim={mapping.state_dim}"
+        )
+    if mapping.state_dim is None and embodiment.state_dim not in (None, state_dim):
+        # An embodiment that fixes its state (a real robot's layout) must get exactly that.
+        raise LeRobotMappingError(
+            f"{where}: feature {mapping.state_key!r} has {state_dim} entries; embodiment "
+            f"{embodiment.name!r} expects {embodiment.state_dim} ({list(embodiment.state_names)})"
         )
     action = _feature(features, mapping.action_key, where, "the action", have)
     dim = _vector_dim(mapping.action_key, action, where)
