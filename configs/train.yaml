@@ -8,6 +8,8 @@ defaults:
   - experiment: null
 
 out: ???
+model:
+  state_dim: null   # the demos' state size (an explicit model.state_dim=N is checked against them)
 resume: false
 suite: MiniHAB-SetTable
 

@@ -170,7 +170,8 @@ def test_train_save_reload_sample_and_execute_with_the_same_code(
     assert policy.embodiment == emb and policy.cameras == emb.cameras
     want_state = 42 if name == "fetch" else 18
     assert policy.cfg.state_dim == want_state
-    assert run_config(runs[name] / "checkpoints" / "last")["model"]["state_dim"] == want_state
+    recorded = run_config(runs[name] / "checkpoints" / "last")  # the values it was built with
+    assert recorded["model"]["state_dim"] == want_state and recorded["data"]["embodiment"] == name
     policy.save_pretrained(tmp_path / "hf")
     back = FlowPolicy.from_pretrained(tmp_path / "hf")
     td = _observation(policy, emb, batch=2, seed=0)
@@ -273,8 +274,8 @@ def test_the_server_answers_the_dual_arm_robot_and_names_bad_requests(runs) -> N
 
 
 def test_scripts_train_takes_the_robot_from_one_config_value(data, cache, tmp_path) -> None:
-    """The command line a user types: a LeRobot folder and ``model.embodiment``; a forgotten
-    state size is an error that says which value to pass."""
+    """The command line a user types: a LeRobot folder and ``model.embodiment``, the state size
+    from the recording; an explicit state size that does not fit says which value to pass."""
     out = tmp_path / "run"
     base = [
         sys.executable,
@@ -291,21 +292,20 @@ def test_scripts_train_takes_the_robot_from_one_config_value(data, cache, tmp_pa
     ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     bad = subprocess.run(
-        [*base, f"out={tmp_path / 'bad'}"], capture_output=True, text=True, env=env, timeout=300
-    )
-    assert bad.returncode != 0
-    assert "model.state_dim=42 but the demos' state" in bad.stderr
-    assert "set model.state_dim=18" in bad.stderr
-    ok = subprocess.run(
-        [*base, "model.state_dim=null", f"out={out}"],
+        [*base, "model.state_dim=42", f"out={tmp_path / 'bad'}"],
         capture_output=True,
         text=True,
         env=env,
         timeout=300,
     )
+    assert bad.returncode != 0
+    assert "model.state_dim=42 but the demos' state" in bad.stderr
+    assert "set model.state_dim=18" in bad.stderr
+    ok = subprocess.run([*base, f"out={out}"], capture_output=True, text=True, env=env, timeout=300)
     assert ok.returncode == 0, ok.stderr[-3000:]
     policy = load_trained_policy(out)
     assert policy.embodiment == MOPA_DUAL_ARM and policy.cfg.state_dim == 18
+    assert json.loads((out / "config.json").read_text())["model"]["state_dim"] == 18
 
 
 def test_the_state_only_baseline_trains_on_the_17d_data_without_pixels(data, cache) -> None:

@@ -49,11 +49,12 @@ def make_train_buffer(
 
     With ``model`` and ``data.cameras`` unset, the buffer stores the cameras the model reads:
     none for the state-only baseline, so it neither converts nor samples pixels. With
-    ``data.embodiment`` unset the demos are read as ``model.embodiment`` (``auto`` without a model).
+    ``data.embodiment`` unset the demos are read as ``model.embodiment`` (``auto`` without a model),
+    set in ``cfg`` in place so that the run's recorded config names the embodiment it read.
     """
+    if cfg.embodiment is None:
+        cfg.embodiment = model.embodiment if model is not None else "auto"
     kwargs = {k: v for k, v in asdict(cfg).items() if k not in ("dir", "paths")}
-    if kwargs["embodiment"] is None:
-        kwargs["embodiment"] = model.embodiment if model is not None else "auto"
     if kwargs["cameras"] is None and model is not None and model.architecture == "state_mlp":
         kwargs["cameras"] = []
     kwargs.update(
