@@ -177,6 +177,11 @@ def make_collector(
         total_frames=-1,
         trajs_per_batch=episodes,
         traj_format="cat",
+        # No preallocated output buffer: TorchRL fills it with update_, which leaves non-tensor
+        # leaves at their first values, so a worker cycling through skills would report the
+        # first batch's instruction for every later frame at the same position (the episodes
+        # of a suite then get other skills' instructions and DAgger never sees some skills).
+        use_buffers=False,
     )
     if kind == "single":
         return Collector(factories[0], **common)
@@ -264,7 +269,7 @@ def _ray_collector(
         total_frames=2**62,  # RayCollector stops at total_frames; -1 would yield nothing
         # Each actor assembles complete episodes; a batch holds one group per actor.
         trajs_per_batch=max(1, -(-episodes // len(factories))),
-        collector_kwargs={"traj_format": "cat"},
+        collector_kwargs={"traj_format": "cat", "use_buffers": False},  # see make_collector
         sync=True,
         ray_init_config=init,
         remote_configs={"num_cpus": 1, "num_gpus": 0},

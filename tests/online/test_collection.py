@@ -81,8 +81,18 @@ def test_pick_place_and_open_skills_share_one_collector_with_cycling_workers() -
 
     # beta = 1: the demonstrator acts, so every skill's episodes run to the time limit or succeed.
     policy = MixturePolicy(_linear_learner(0.0), beta=1.0, seed=0)
+    # frames_per_batch=6 < max_steps: every batch after the first holds the frames of skills
+    # other than those its positions had in the first one (a preallocated output buffer kept
+    # the first batch's instruction strings there, so one skill's episodes were never seen).
     collector = make_collector(
-        MIXED, policy, episodes=3, workers=2, obs_mode="state", max_steps=8, seed=5
+        MIXED,
+        policy,
+        episodes=3,
+        workers=2,
+        obs_mode="state",
+        max_steps=8,
+        seed=5,
+        frames_per_batch=6,
     )  # worker 0 cycles PickApple and OpenDrawer, worker 1 plays PlaceBowl
     try:
         with _Deadline(300):
@@ -98,6 +108,8 @@ def test_pick_place_and_open_skills_share_one_collector_with_cycling_workers() -
             assert t.data["next", "done"][-1].all() and not t.data["next", "done"][:-1].any()
             assert t.data[DEMONSTRATOR_ACTION_KEY].shape == (t.length, 11)
             assert t.instruction == SKILLS[skill].instruction
+            frames = t.data.get("language_instruction")  # a NonTensorStack, one per frame
+            assert frames.tolist() == [t.instruction] * t.length
             info = t.data["next", "info"]
             # The suite's key set everywhere; what a skill does not check holds the filler.
             assert not (info["obj_at_goal"].any() and skill != "MiniHAB-PlaceBowl-v0")
