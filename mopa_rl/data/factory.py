@@ -127,6 +127,22 @@ def make_demo_buffer(
             (:class:`~mopa_rl.data.lerobot_mapping.LeRobotMapping` fields).
         lerobot_backend: ``"pyarrow"`` (our reader) or ``"lerobot"`` (the lerobot package).
     """
+
+    def open_entry(entry: Path, built: bool) -> DemoReplayBuffer:
+        # The same buffer options whether the cache entry came from a LeRobot folder or h5 files.
+        return open_demo_buffer(
+            entry,
+            horizon=horizon,
+            batch_size=batch_size,
+            sampling=sampling,
+            seed=seed,
+            prefetch=prefetch,
+            append_dir=append_dir,
+            append_shard_rows=append_shard_rows,
+            built=built,
+            appended_fraction=appended_fraction,
+        )
+
     if (lerobot := lerobot_root(paths)) is not None:
         # Imported here: it needs pyarrow (the optional `lerobot` extra).
         from mopa_rl.data.lerobot_import import ensure_lerobot_entry
@@ -142,18 +158,7 @@ def make_demo_buffer(
             rebuild=rebuild,
             progress=progress,
         )
-        return open_demo_buffer(
-            entry,
-            horizon=horizon,
-            batch_size=batch_size,
-            sampling=sampling,
-            seed=seed,
-            prefetch=prefetch,
-            append_dir=append_dir,
-            append_shard_rows=append_shard_rows,
-            built=built,
-            appended_fraction=appended_fraction,
-        )
+        return open_entry(entry, built)
     sources = resolve_sources(paths)
     layout = resolve_source_layout(sources, embodiment, state_layout)
     emb = layout.embodiment
@@ -185,15 +190,4 @@ def make_demo_buffer(
         )
 
     entry, built = ensure_cache_entry(root, key, build, rebuild=rebuild)
-    return open_demo_buffer(
-        entry,
-        horizon=horizon,
-        batch_size=batch_size,
-        sampling=sampling,
-        seed=seed,
-        prefetch=prefetch,
-        append_dir=append_dir,
-        append_shard_rows=append_shard_rows,
-        built=built,
-        appended_fraction=appended_fraction,
-    )
+    return open_entry(entry, built)
