@@ -65,3 +65,16 @@ def test_zero_pad_is_the_identity_and_negative_pad_is_refused() -> None:
     assert torch.equal(out[image_key("head")], batch[image_key("head")])
     with pytest.raises(ValueError, match="image shift pad must be >= 0"):
         RandomShift(-1, torch.Generator())
+
+
+def test_shift_equals_pad_and_crop_at_the_drawn_offsets() -> None:
+    """The gather gives exactly the crop of the replicate-padded image at the offsets the
+    generator draws (so runs from before the gather reproduce their training batches)."""
+    pad, imgs = 4, _batch(b=8, h=16, w=20)[image_key("head")]
+    out = RandomShift(pad, torch.Generator().manual_seed(9)).shift(imgs)
+    offsets = torch.randint(0, 2 * pad + 1, (8, 2), generator=torch.Generator().manual_seed(9))
+    padded = F.pad(imgs.float(), (pad,) * 4, mode="replicate").to(torch.uint8)
+    want = torch.stack(
+        [padded[i, :, y : y + 16, x : x + 20] for i, (y, x) in enumerate(offsets.tolist())]
+    )
+    assert torch.equal(out, want)
