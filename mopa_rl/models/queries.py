@@ -23,6 +23,11 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 from transformers import PreTrainedTokenizerBase, Qwen3VLModel
+from transformers.vision_utils import (
+    get_vision_cu_seqlens,
+    get_vision_interpolation_indices_and_weights,
+    get_vision_position_ids,
+)
 
 from mopa_rl.models.backbone import LinearPatchEmbed
 from mopa_rl.models.config import BackboneConfig
@@ -155,6 +160,7 @@ class DualPerceptualStreams(nn.Module):
         for name, n in zip(self.bank_names, self.bank_sizes, strict=True):
             self.register_parameter(name, nn.Parameter(torch.randn(n, width) * std))
         self._layouts: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+        self._vision_inputs: dict[tuple, dict[str, torch.Tensor]] = {}
 
     @property
     def hidden_size(self) -> int:
@@ -182,6 +188,39 @@ class DualPerceptualStreams(nn.Module):
             if len(self._layouts) >= _MAX_CACHED_LAYOUTS:
                 self._layouts.clear()
             hit = self._layouts[key] = (ids[0], pos[:, 0])
+        return hit
+
+    def _precomputed_vision_inputs(
+        self, grid: torch.Tensor, n_images: int, grid_row: tuple[int, int, int]
+    ) -> dict[str, torch.Tensor]:
+        """The vision tower's grid-only tensors, computed once per (image count, grid, device).
+
+        Rotary position ids ``(N gh gw, 2)``, attention boundaries ``(N + 1,)`` and the
+        position-embedding interpolation taps depend only on ``grid_thw``; the tower rebuilt them
+        every batch (Python loops over the images, a few per cent of a tiny-model step). They are
+        built with transformers' own ``vision_utils`` helpers, with the arguments the tower
+        passes them, and handed to the model as its documented precomputed ``image_*`` kwargs.
+        """
+        key = (n_images, grid_row, str(grid.device))
+        hit = self._vision_inputs.get(key)
+        if hit is None:
+            visual = self.backbone.visual
+            interp_indices, interp_weights = get_vision_interpolation_indices_and_weights(
+                grid,
+                num_grid_per_side=visual.num_grid_per_side,
+                mode=visual.interpolation_mode,
+                align_corners=visual.interpolation_align_corners,
+                spatial_merge_size=visual.config.spatial_merge_size,
+            )
+            hit = {
+                "image_position_ids": get_vision_position_ids(grid, visual.spatial_merge_size),
+                "image_cu_seqlens": get_vision_cu_seqlens(grid),
+                "image_interp_indices": interp_indices,
+                "image_interp_weights": interp_weights,
+            }
+            if len(self._vision_inputs) >= 64:  # a few batch sizes in practice
+                self._vision_inputs.clear()
+            self._vision_inputs[key] = hit
         return hit
 
     def _prefix(
@@ -234,6 +273,7 @@ class DualPerceptualStreams(nn.Module):
             pixel_values=pixel_values,
             image_grid_thw=grid,
             use_cache=False,
+            **self._precomputed_vision_inputs(grid, stacked.shape[0], grid_row),
         )
         hidden = out.last_hidden_state  # (B, T_p + n_query, D)
         return self._split(hidden, valid)

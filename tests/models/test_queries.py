@@ -142,3 +142,41 @@ def test_prompt_layout_is_computed_once_per_instruction(policy, monkeypatch) -> 
         perception(_images(batch=3), ["pick", "open", "pick"])
         perception(_images(batch=3, seed=1), ["open", "pick", "pick"])
     assert len(calls) == 2  # two distinct instructions, six samples, two steps
+
+
+def test_precomputed_vision_inputs_change_nothing_and_are_built_once(policy, monkeypatch) -> None:
+    """The grid-only tensors handed to the vision tower give bit-identical states and gradients
+    to the tower building them itself, and are built once per image count and grid."""
+    perception = policy.perception
+
+    def run() -> tuple[torch.Tensor, list[torch.Tensor]]:
+        policy.zero_grad(set_to_none=True)
+        out = perception(_images(batch=3), ["pick", "open", "pick"])
+        (out.manip.square().sum() + out.mobile.sum()).backward()
+        grads = [p.grad.clone() for p in perception.backbone.visual.parameters()]
+        return out.manip.detach(), grads
+
+    cached_states, cached_grads = run()
+    import mopa_rl.models.queries as queries
+
+    built = []
+    original = queries.get_vision_position_ids
+    monkeypatch.setattr(
+        queries, "get_vision_position_ids", lambda *a, **k: built.append(1) or original(*a, **k)
+    )
+    run()
+    assert built == []  # the same batch shape: served from the cache
+    monkeypatch.setattr(perception, "_precomputed_vision_inputs", lambda *a, **k: {})
+    own_states, own_grads = run()  # the tower computes them itself
+    assert torch.equal(cached_states, own_states)
+    assert all(torch.equal(a, b) for a, b in zip(cached_grads, own_grads, strict=True))
+    # ...and the tower does read them: perturbed rotary positions change the states.
+    good = queries.DualPerceptualStreams._precomputed_vision_inputs
+
+    def perturbed(self, *args):
+        inputs = dict(good(self, *args))
+        inputs["image_position_ids"] = inputs["image_position_ids"].flip(0)
+        return inputs
+
+    monkeypatch.setattr(perception, "_precomputed_vision_inputs", perturbed.__get__(perception))
+    assert not torch.equal(run()[0], own_states)
