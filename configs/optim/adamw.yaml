@@ -11,5 +11,6 @@ eps: 1.0e-8
 warmup_steps: 1000
 min_lr_ratio: 0.05
 grad_clip: 1.0
+implementation: auto   # AdamW kernel: auto | fused | foreach | for_loop
 ema_decay: null
 ema_warmup: true   # decay min(ema_decay, (1 + n) / (10 + n)) after n updates

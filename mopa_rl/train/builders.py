@@ -128,7 +128,27 @@ def make_optimizer(policy: nn.Module, cfg: OptimConfig) -> torch.optim.AdamW:
     ]
     if not param_groups:
         raise ValueError("the policy has no trainable parameters (is the whole model frozen?)")
-    return torch.optim.AdamW(param_groups, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps)
+    kernel = _adamw_kernel(cfg.implementation, [p for g in param_groups for p in g["params"]])
+    return torch.optim.AdamW(param_groups, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps, **kernel)
+
+
+_ADAMW_KERNELS = ("auto", "fused", "foreach", "for_loop")
+
+
+def _adamw_kernel(name: str, params: list[nn.Parameter]) -> dict[str, bool]:
+    """AdamW's ``fused`` / ``foreach`` flags for ``optim.implementation``."""
+    if name not in _ADAMW_KERNELS:
+        raise ValueError(f"optim.implementation must be one of {_ADAMW_KERNELS}, got {name!r}")
+    if name == "auto":
+        # Sharded parameters (FSDP's DTensors) and other subclasses keep torch's own choice.
+        plain = all(
+            type(p) is nn.Parameter and p.device.type in ("cpu", "cuda") and p.is_floating_point()
+            for p in params
+        )
+        return {"fused": True} if plain else {}
+    if name == "fused":
+        return {"fused": True}
+    return {"foreach": name == "foreach"}
 
 
 def ema_decay_at(decay: float, n_averaged: int, warmup: bool) -> float:

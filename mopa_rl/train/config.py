@@ -45,6 +45,12 @@ class OptimConfig:
     """Cosine floor as a fraction of the peak."""
     grad_clip: float = 1.0
     """Max global gradient norm (0 disables clipping)."""
+    implementation: str = "auto"
+    """AdamW kernel: ``fused`` (one kernel for all parameters), ``foreach`` (batched ops, the same
+    bits as ``for_loop``), ``for_loop`` (one parameter at a time, torch's CPU default) or ``auto``:
+    fused where every parameter is a plain CPU/CUDA float tensor, else torch's default. Fused
+    gives the same update to float rounding (tiny model, one CPU thread: 2 ms against 13 ms a
+    step for the loop; docs/results.md)."""
     ema_decay: float | None = None
     """EMA of the weights (e.g. 0.999); null disables it."""
     ema_warmup: bool = True

@@ -174,3 +174,24 @@ def test_ema_follows_the_warmup_formula(warmup: bool) -> None:
         assert ema.module.weight.item() == pytest.approx(expected, rel=1e-5, abs=1e-6)
     # With the ramp the first weights are forgotten; with a constant 0.99 they still weigh ~5%.
     assert abs(ema.module.weight.item() - 1.0) < (1e-3 if warmup else 0.2)
+
+
+def test_adamw_kernels_agree_and_auto_fuses_plain_parameters() -> None:
+    def trained(implementation: str) -> list[torch.Tensor]:
+        torch.manual_seed(0)
+        toy = _Toy()
+        opt = make_optimizer(toy, OptimConfig(lr=0.05, implementation=implementation))
+        g = torch.Generator().manual_seed(1)
+        for _ in range(5):
+            for p in toy.parameters():
+                p.grad = torch.randn(p.shape, generator=g)
+            opt.step()
+        return [p.detach().clone() for p in toy.parameters()]
+
+    loop, foreach, fused = trained("for_loop"), trained("foreach"), trained("fused")
+    assert all(torch.equal(a, b) for a, b in zip(loop, foreach, strict=True))  # same operations
+    for a, b in zip(loop, fused, strict=True):  # one kernel: the same update to float rounding
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-6)
+    assert all(g["fused"] for g in make_optimizer(_Toy(), OptimConfig()).param_groups)
+    with pytest.raises(ValueError, match=r"optim\.implementation must be one of"):
+        make_optimizer(_Toy(), OptimConfig(implementation="apex"))
