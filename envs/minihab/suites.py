@@ -4,6 +4,8 @@
 Pick Bowl, Place Apple, Place Bowl, Open Fridge, Open Drawer, Close Drawer.
 ``SUITES["MiniHAB-Drawer"]`` is its two drawer skills alone: the quickstart's suite, the part of
 SetTable that a policy learns on a CPU in minutes (MS-HAB has no such suite; it is a subset).
+``SUITES["MiniHAB-Pick"]`` is its two Pick skills: the grasp of a free object, where imitation
+breaks first (docs/results.md); MS-HAB's own Pick skill spans every object likewise.
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ SUITES: dict[str, tuple[str, ...]] = {
         "MiniHAB-CloseDrawer-v0",
     ),
     "MiniHAB-Drawer": ("MiniHAB-OpenDrawer-v0", "MiniHAB-CloseDrawer-v0"),
+    "MiniHAB-Pick": ("MiniHAB-PickApple-v0", "MiniHAB-PickBowl-v0"),
 }
 
 

@@ -28,6 +28,12 @@ def test_settable_lists_the_seven_skills_with_instructions() -> None:
         suite_skills("MiniHAB-Nope")
 
 
+def test_sub_suites_are_parts_of_settable() -> None:
+    assert suite_skills("MiniHAB-Pick") == ("MiniHAB-PickApple-v0", "MiniHAB-PickBowl-v0")
+    for name, skills in SUITES.items():
+        assert set(skills) <= set(SUITES["MiniHAB-SetTable"]), name
+
+
 def test_importing_mopa_rl_envs_registers_the_minihab_ids() -> None:
     assert set(SUITES["MiniHAB-SetTable"]) <= set(list_env_ids()["minihab"])
 
