@@ -230,15 +230,23 @@ class DualPerceptualStreams(nn.Module):
         n_cam: int,
         device: torch.device,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Right-padded ids ``(B, T_p)``, validity ``(B, T_p)`` and M-RoPE ids ``(3, B, T_p)``."""
-        rows = [self._layout(s, grid, n_cam) for s in instructions]
-        t_p = max(len(r[0]) for r in rows)
-        ids = torch.full((len(rows), t_p), self.prompt.ids.pad, dtype=torch.long)
-        valid = torch.zeros(len(rows), t_p, dtype=torch.bool)
-        pos = torch.zeros(3, len(rows), t_p, dtype=torch.long)
-        for i, (row_ids, row_pos) in enumerate(rows):
-            ids[i, : len(row_ids)], valid[i, : len(row_ids)] = row_ids, True
-            pos[:, i, : len(row_ids)] = row_pos
+        """Right-padded ids ``(B, T_p)``, validity ``(B, T_p)`` and M-RoPE ids ``(3, B, T_p)``.
+
+        Rows are written once per distinct instruction (a training batch holds a handful), not
+        once per sample: the per-sample loop was a third of a tiny-model forward's operations.
+        """
+        samples: dict[str, list[int]] = {}
+        for i, s in enumerate(instructions):
+            samples.setdefault(s, []).append(i)
+        layouts = {s: self._layout(s, grid, n_cam) for s in samples}
+        b, t_p = len(instructions), max(len(ids) for ids, _ in layouts.values())
+        ids = torch.full((b, t_p), self.prompt.ids.pad, dtype=torch.long)
+        valid = torch.zeros(b, t_p, dtype=torch.bool)
+        pos = torch.zeros(3, b, t_p, dtype=torch.long)
+        for s, (row_ids, row_pos) in layouts.items():
+            rows, n = torch.tensor(samples[s]), len(row_ids)
+            ids[rows, :n], valid[rows, :n] = row_ids, True
+            pos[:, rows, :n] = row_pos[:, None, :]
         return ids.to(device), valid.to(device), pos.to(device)
 
     def forward(

@@ -180,3 +180,16 @@ def test_precomputed_vision_inputs_change_nothing_and_are_built_once(policy, mon
 
     monkeypatch.setattr(perception, "_precomputed_vision_inputs", perturbed.__get__(perception))
     assert not torch.equal(run()[0], own_states)
+
+
+def test_prefix_rows_are_each_samples_own_layout_right_padded(policy) -> None:
+    perception = policy.perception
+    instr = ["open", "pick the apple from the table", "open", "place it", "open"]
+    ids, valid, pos = perception._prefix(instr, (1, 4, 4), 2, torch.device("cpu"))
+    assert ids.shape[1] == max(len(perception._layout(s, (1, 4, 4), 2)[0]) for s in instr)
+    for i, s in enumerate(instr):  # independent of the grouping: one sample at a time
+        row_ids, row_pos = perception._layout(s, (1, 4, 4), 2)
+        n = len(row_ids)
+        assert torch.equal(ids[i, :n], row_ids) and torch.equal(pos[:, i, :n], row_pos)
+        assert valid[i, :n].all() and not valid[i, n:].any()
+        assert (ids[i, n:] == perception.prompt.ids.pad).all() and (pos[:, i, n:] == 0).all()
