@@ -14,7 +14,10 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 from transformers import AutoTokenizer, PreTrainedTokenizerBase, Qwen3VLConfig, Qwen3VLModel
-from transformers.models.qwen3_vl.modeling_qwen3_vl import Qwen3VLVisionPatchEmbed
+from transformers.models.qwen3_vl.modeling_qwen3_vl import (
+    Qwen3VLVisionPatchEmbed,
+    Qwen3VLVisionRotaryEmbedding,
+)
 
 from mopa_rl.models.config import BackboneConfig
 from mopa_rl.models.tokenizer import SpecialIds, build_qwen_tokenizer
@@ -266,11 +269,48 @@ def use_linear_patch_embed(model: Qwen3VLModel) -> None:
         embed.__class__ = LinearPatchEmbed
 
 
+class CachedVisionRotaryEmbedding(Qwen3VLVisionRotaryEmbedding):
+    """Qwen3-VL's vision rotary embedding, reusing ``(cos, sin)`` for the same position ids.
+
+    The angles depend only on the rotary position ids, which depend only on the image grid;
+    :class:`~mopa_rl.models.queries.DualPerceptualStreams` hands the tower the same cached
+    position-id tensor for every batch of a shape, so the result of the last few distinct
+    tensors is kept, keyed by the tensor object itself (held, so it cannot be freed and its
+    address reused) and its in-place version counter. Anything else is computed as before.
+    """
+
+    _CACHE_SIZE = 4
+
+    def forward(
+        self, x: torch.Tensor, position_ids: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        cache = self.__dict__.setdefault("_angle_cache", [])
+        inv = self.inv_freq
+        key = (position_ids._version, inv.data_ptr(), inv.dtype, inv._version, x.device)
+        for ids, k, value in cache:
+            if ids is position_ids and k == key:
+                return value
+        value = super().forward(x, position_ids)
+        if not torch.is_grad_enabled() or not any(v.requires_grad for v in value):
+            cache.insert(0, (position_ids, key, value))
+            del cache[self._CACHE_SIZE :]
+        return value
+
+
+def use_cached_vision_rotary(model: Qwen3VLModel) -> None:
+    """Switch the vision tower's rotary embedding to :class:`CachedVisionRotaryEmbedding`."""
+    rotary = model.visual.rotary_emb
+    if type(rotary) is Qwen3VLVisionRotaryEmbedding:
+        rotary.__class__ = CachedVisionRotaryEmbedding
+
+
 def configure_training(model: Qwen3VLModel, cfg: BackboneConfig) -> None:
     """Apply freezing and gradient checkpointing options, compute the patch embedding as a
-    matrix product (:class:`LinearPatchEmbed`) and the vision tower's SDPA for all images at once
+    matrix product (:class:`LinearPatchEmbed`), reuse the vision rotary angles of a grid
+    (:class:`CachedVisionRotaryEmbedding`) and the vision tower's SDPA for all images at once
     (:func:`~mopa_rl.models.vision_attention.use_packed_vision_attention`)."""
     use_linear_patch_embed(model)
+    use_cached_vision_rotary(model)
     if cfg.packed_vision_attention:
         use_packed_vision_attention(model)
     if cfg.freeze_backbone:

@@ -199,3 +199,20 @@ def test_a_still_frame_given_once_embeds_as_the_repeated_one() -> None:
     embed.__class__ = LinearPatchEmbed
     torch.testing.assert_close(embed(once), reference, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(embed(full), reference, rtol=1e-5, atol=1e-5)
+
+
+def test_cached_vision_rotary_reuses_angles_of_the_same_ids_only(policy) -> None:
+    from mopa_rl.models.backbone import CachedVisionRotaryEmbedding
+
+    rotary = policy.perception.backbone.visual.rotary_emb
+    assert type(rotary) is CachedVisionRotaryEmbedding
+    x = torch.zeros(3)
+    ids = torch.tensor([[0, 0], [0, 1], [1, 0], [1, 1]])
+    first = rotary(x, ids)
+    assert rotary(x, ids)[0] is first[0]  # the same tensor object: served from the cache
+    fresh = super(CachedVisionRotaryEmbedding, rotary).forward(x, ids)  # transformers' own
+    assert all(torch.equal(a, b) for a, b in zip(first, fresh, strict=True))
+    other = ids.flip(0)  # different ids (another object): computed, not served
+    assert torch.equal(rotary(x, other)[0], fresh[0].flip(0))
+    ids[0, 0] = 1  # modified in place: its version changes, so the angles are recomputed
+    assert not torch.equal(rotary(x, ids)[0], first[0])
