@@ -4,8 +4,9 @@
 Pick Bowl, Place Apple, Place Bowl, Open Fridge, Open Drawer, Close Drawer.
 ``SUITES["MiniHAB-Drawer"]`` is its two drawer skills alone: the quickstart's suite, the part of
 SetTable that a policy learns on a CPU in minutes (MS-HAB has no such suite; it is a subset).
-``SUITES["MiniHAB-Pick"]`` is its two Pick skills: the grasp of a free object, where imitation
-breaks first (docs/results.md); MS-HAB's own Pick skill spans every object likewise.
+``SUITES["MiniHAB-Pick"]`` and ``SUITES["MiniHAB-Place"]`` are its two Pick and two Place skills
+(MS-HAB's own Pick and Place skills span every object likewise): the grasp of a free object is
+where imitation broke first (docs/results.md).
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ SUITES: dict[str, tuple[str, ...]] = {
     ),
     "MiniHAB-Drawer": ("MiniHAB-OpenDrawer-v0", "MiniHAB-CloseDrawer-v0"),
     "MiniHAB-Pick": ("MiniHAB-PickApple-v0", "MiniHAB-PickBowl-v0"),
+    "MiniHAB-Place": ("MiniHAB-PlaceApple-v0", "MiniHAB-PlaceBowl-v0"),
 }
 
 

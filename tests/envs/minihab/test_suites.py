@@ -30,6 +30,7 @@ def test_settable_lists_the_seven_skills_with_instructions() -> None:
 
 def test_sub_suites_are_parts_of_settable() -> None:
     assert suite_skills("MiniHAB-Pick") == ("MiniHAB-PickApple-v0", "MiniHAB-PickBowl-v0")
+    assert suite_skills("MiniHAB-Place") == ("MiniHAB-PlaceApple-v0", "MiniHAB-PlaceBowl-v0")
     for name, skills in SUITES.items():
         assert set(skills) <= set(SUITES["MiniHAB-SetTable"]), name
 
