@@ -276,7 +276,8 @@ class CachedVisionRotaryEmbedding(Qwen3VLVisionRotaryEmbedding):
     :class:`~mopa_rl.models.queries.DualPerceptualStreams` hands the tower the same cached
     position-id tensor for every batch of a shape, so the result of the last few distinct
     tensors is kept, keyed by the tensor object itself (held, so it cannot be freed and its
-    address reused) and its in-place version counter. Anything else is computed as before.
+    address reused) and its in-place version counter. Anything else, and inference tensors (which
+    have no version counter), is computed as before.
     """
 
     _CACHE_SIZE = 4
@@ -284,8 +285,11 @@ class CachedVisionRotaryEmbedding(Qwen3VLVisionRotaryEmbedding):
     def forward(
         self, x: torch.Tensor, position_ids: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        cache = self.__dict__.setdefault("_angle_cache", [])
         inv = self.inv_freq
+        if position_ids.is_inference() or inv.is_inference():
+            # Inference tensors keep no version counter, so an in-place change would go unseen.
+            return super().forward(x, position_ids)
+        cache = self.__dict__.setdefault("_angle_cache", [])
         key = (position_ids._version, inv.data_ptr(), inv.dtype, inv._version, x.device)
         for ids, k, value in cache:
             if ids is position_ids and k == key:

@@ -201,7 +201,9 @@ class DualPerceptualStreams(nn.Module):
         built with transformers' own ``vision_utils`` helpers, with the arguments the tower
         passes them, and handed to the model as its documented precomputed ``image_*`` kwargs.
         """
-        key = (n_images, grid_row, str(grid.device))
+        # Tensors made under inference_mode cannot be saved for backward: never reuse them in
+        # (or from) a training step.
+        key = (n_images, grid_row, str(grid.device), torch.is_inference_mode_enabled())
         hit = self._vision_inputs.get(key)
         if hit is None:
             visual = self.backbone.visual

@@ -193,3 +193,16 @@ def test_prefix_rows_are_each_samples_own_layout_right_padded(policy) -> None:
         assert torch.equal(ids[i, :n], row_ids) and torch.equal(pos[:, i, :n], row_pos)
         assert valid[i, :n].all() and not valid[i, n:].any()
         assert (ids[i, n:] == perception.prompt.ids.pad).all() and (pos[:, i, n:] == 0).all()
+
+
+def test_vision_inputs_made_under_inference_mode_do_not_reach_a_training_step(policy) -> None:
+    """An evaluation under inference_mode between training steps (eval.every) must leave the
+    cached tensors usable by autograd, and the cached rotary angles work in both modes."""
+    perception = policy.perception
+    with torch.inference_mode():
+        first = perception(_images(batch=3), ["pick", "open", "pick"]).manip
+        again = perception(_images(batch=3), ["pick", "open", "pick"]).manip
+    assert torch.equal(first, again)
+    out = perception(_images(batch=3), ["pick", "open", "pick"])
+    out.manip.sum().backward()  # raised "Inference tensors cannot be saved for backward" before
+    assert torch.equal(out.manip.detach(), first)
