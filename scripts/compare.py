@@ -3,6 +3,8 @@ exact test and a paired bootstrap interval of the difference, per skill and for 
 
     python scripts/compare.py runs/a/eval runs/b/eval                # folders with episodes.jsonl
     python scripts/compare.py A/episodes.jsonl B/episodes.jsonl --names MoPA state-MLP --json out.json
+    python scripts/compare.py runs/pick/eval+runs/place/eval runs/suite/eval   # an arm from several
+                                                       # evaluations of disjoint skills, joined by +
 
 Prints a markdown table (rates in percent, diff = A - B).
 """
@@ -19,14 +21,15 @@ from mopa_rl.eval.stats import compare_files, comparison_table
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("a", help="episodes.jsonl of A (or its folder)")
-    parser.add_argument("b", help="episodes.jsonl of B (or its folder)")
+    parser.add_argument("a", help="episodes.jsonl of A (or its folder); several joined by +")
+    parser.add_argument("b", help="episodes.jsonl of B (or its folder); several joined by +")
     parser.add_argument("--names", nargs=2, default=("A", "B"), metavar=("NAME_A", "NAME_B"))
     parser.add_argument("--reps", type=int, default=10_000, help="bootstrap resamples")
     parser.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
     args = parser.parse_args(argv)
-    rows, notes = compare_files(args.a, args.b, reps=args.reps, seed=args.seed)
+    arms = [a.split("+") if "+" in a else a for a in (args.a, args.b)]
+    rows, notes = compare_files(*arms, reps=args.reps, seed=args.seed)
     print(comparison_table(rows, *args.names))
     for note in notes:
         print(f"note: {note}")

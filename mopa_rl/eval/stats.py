@@ -26,6 +26,7 @@ __all__ = [
     "comparison_table",
     "load_outcomes",
     "mcnemar_exact",
+    "merge_outcomes",
 ]
 
 Outcomes = dict[str, dict[int, bool]]  # skill -> seed -> success
@@ -58,6 +59,22 @@ def load_outcomes(path: str | Path) -> Outcomes:
         out[skill][seed] = ok
     if not out:
         raise ValueError(f"{p}: no episodes")
+    return out
+
+
+def merge_outcomes(parts: Sequence[tuple[str, Outcomes]]) -> Outcomes:
+    """One arm from several evaluations of disjoint skills, e.g. one policy per skill group
+    (``[(name, outcomes), ...]``; a skill in two of them is an error naming both)."""
+    out: Outcomes = {}
+    origin: dict[str, str] = {}
+    for name, outcomes in parts:
+        for skill, seeds in outcomes.items():
+            if skill in out:
+                raise ValueError(
+                    f"{skill} is evaluated in both {origin[skill]} and {name}; an arm built from "
+                    "several evaluations needs each skill in exactly one of them"
+                )
+            out[skill], origin[skill] = dict(seeds), name
     return out
 
 
@@ -162,10 +179,22 @@ def compare(
 
 
 def compare_files(
-    a: str | Path, b: str | Path, *, reps: int = 10_000, seed: int = 0
+    a: str | Path | Sequence[str | Path],
+    b: str | Path | Sequence[str | Path],
+    *,
+    reps: int = 10_000,
+    seed: int = 0,
 ) -> tuple[list[Comparison], list[str]]:
-    """:func:`compare` on two ``episodes.jsonl`` files (or folders holding them)."""
-    return compare(load_outcomes(a), load_outcomes(b), reps=reps, seed=seed)
+    """:func:`compare` on two ``episodes.jsonl`` files (or folders holding them). An arm may be
+    a list of files of disjoint skills (one policy per skill group), merged by
+    :func:`merge_outcomes`."""
+    return compare(_load_arm(a), _load_arm(b), reps=reps, seed=seed)
+
+
+def _load_arm(paths: str | Path | Sequence[str | Path]) -> Outcomes:
+    if isinstance(paths, str | Path):
+        return load_outcomes(paths)
+    return merge_outcomes([(str(p), load_outcomes(p)) for p in paths])
 
 
 def comparison_table(rows: Sequence[Comparison], name_a: str = "A", name_b: str = "B") -> str:

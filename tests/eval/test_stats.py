@@ -88,3 +88,32 @@ def test_bad_input_names_the_file_and_line(tmp_path: Path) -> None:
         load_outcomes(bad)
     with pytest.raises(ValueError, match="share no"):
         compare({"x": {1: True}}, {"x": {2: True}})
+
+
+def test_an_arm_from_several_evaluations_of_disjoint_skills(tmp_path: Path) -> None:
+    # One policy per skill group: A's Pick and Place evaluations merge into one arm, compared with
+    # B's single suite evaluation exactly as if A had been one file.
+    a = {
+        "MiniHAB-PickApple-v0": {0: True, 1: True, 2: False},
+        "MiniHAB-PlaceBowl-v0": {0: False, 1: True},
+    }
+    b = {
+        "MiniHAB-PickApple-v0": {0: False, 1: True, 2: False},
+        "MiniHAB-PlaceBowl-v0": {0: True, 1: True},
+    }
+    whole = compare(a, b, reps=500)[0]
+    pick = _write(tmp_path / "pick.jsonl", {"MiniHAB-PickApple-v0": a["MiniHAB-PickApple-v0"]})
+    place = _write(tmp_path / "place.jsonl", {"MiniHAB-PlaceBowl-v0": a["MiniHAB-PlaceBowl-v0"]})
+    fb = _write(tmp_path / "b.jsonl", b)
+    assert compare_files([pick, place], fb, reps=500)[0] == whole
+    out = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "compare.py"), f"{pick}+{place}", str(fb)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "| MEAN | 5 | 58.3 | 66.7 |" in out
+    with pytest.raises(
+        ValueError, match=r"PickApple-v0 is evaluated in both .*pick\.jsonl and .*b\.jsonl"
+    ):
+        compare_files([pick, fb], fb)
