@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 
 from mopa_rl.checkpoints import CHECKPOINTS, POLICY_CONFIG, resolve
 from mopa_rl.deprecation import rename_field, renamed
-from mopa_rl.eval.protocol import evaluate_suite, suite_skills
+from mopa_rl.eval.protocol import evaluate_suite, policy_settings, suite_skills
 from mopa_rl.eval.report import markdown_table, write_report
 from mopa_rl.eval.runner import PolicySpec
 from mopa_rl.models.checkpoint import read_policy_config
@@ -131,6 +131,8 @@ def main(dcfg: Any) -> None:
             cfg.noise_scale,
         )
         label = f"{_model_label(ckpt)} ({name})"
+        if cfg.n_exec is not None:
+            label += f", exec {cfg.n_exec}"
         if cfg.noise_scale != 1.0:
             label += f", noise x{cfg.noise_scale:g}"
         if spec.assisted:
@@ -151,7 +153,13 @@ def main(dcfg: Any) -> None:
         # One table with a row per policy; the first is the primary result at the top level, and
         # the top-level episodes.jsonl is the primary's alone (demonstrator/episodes.jsonl the
         # demonstrator's), so scripts/compare.py can pair either with another evaluation.
-        protocol = {"runs": cfg.runs, "episodes": cfg.episodes, "max_steps": cfg.max_steps}
+        protocol = {
+            "runs": cfg.runs,
+            "episodes": cfg.episodes,
+            "max_steps": cfg.max_steps,
+            "seeds": "mopa_rl.splits.eval_seeds",
+            "policy": policy_settings(specs[0][0]),
+        }
         write_report(out, reports, _episodes(out), {"protocol": protocol})
     table = markdown_table(reports)
     print("\n" + table + "\n")

@@ -19,7 +19,13 @@ from mopa_rl.splits import eval_seeds
 from .report import EpisodeResult, SuiteReport, summarize, write_report
 from .runner import EpisodeSpec, PolicySpec, run_episodes, run_episodes_parallel
 
-__all__ = ["episode_plan", "evaluate_module", "evaluate_suite", "suite_skills"]
+__all__ = [
+    "episode_plan",
+    "evaluate_module",
+    "evaluate_suite",
+    "policy_settings",
+    "suite_skills",
+]
 
 
 def suite_skills(suite: str | Sequence[str]) -> list[str]:
@@ -44,6 +50,36 @@ def episode_plan(
         for run in range(runs)
         for i, seed in enumerate(eval_seeds(run, episodes))
     ]
+
+
+def policy_settings(policy: PolicySpec) -> dict[str, Any]:
+    """How ``policy`` acts, for the report's protocol: a checkpoint's path, EMA weights or not,
+    the actions executed per chunk (the checkpoint's own ``n_exec`` when the spec leaves it
+    unset), the flow's noise scale and any demonstrator hybrid. Two evaluations that differ only
+    here (e.g. ``n_exec=1`` against the default 2 of 4, worth 30 points on Place,
+    docs/results.md) are told apart by ``results.json`` alone."""
+    if policy.kind != "checkpoint":
+        return {"kind": policy.kind}
+    n_exec = policy.n_exec
+    if n_exec is None and policy.path is not None:
+        from mopa_rl.checkpoints import resolve
+        from mopa_rl.models.checkpoint import read_policy_config
+
+        try:
+            n_exec = read_policy_config(resolve(policy.path))[0].n_exec
+        except (FileNotFoundError, ValueError):  # unreadable here: the workers fail loudly
+            n_exec = None
+    out: dict[str, Any] = {
+        "kind": "checkpoint",
+        "checkpoint": policy.path,
+        "ema": policy.ema,
+        "n_exec": n_exec,
+        "noise_scale": policy.noise_scale,
+    }
+    if policy.assisted:
+        out["demonstrator_dims"] = list(policy.demonstrator_dims)
+        out["demonstrator_prob"] = policy.demonstrator_prob
+    return out
 
 
 def evaluate_suite(
@@ -87,6 +123,7 @@ def evaluate_suite(
         "episodes": episodes,
         "max_steps": max_steps,
         "seeds": "mopa_rl.splits.eval_seeds",
+        "policy": policy_settings(policy),
         **({"env_kwargs": dict(env_kwargs)} if env_kwargs else {}),
         **({"inference_server": asdict(server)} if server and policy.kind == "checkpoint" else {}),
     }

@@ -34,3 +34,40 @@ def test_work_is_split_by_skill_across_workers() -> None:
     tasks = _chunks(eps, workers=2)
     assert len(tasks) == 4 and all(len({e.skill for e in t}) == 1 for t in tasks)
     assert sorted(e.seed for t in tasks for e in t) == sorted(e.seed for e in eps)
+
+
+def _saved_state_mlp(path, n_exec: int) -> str:
+    import torch
+
+    from mopa_rl.models import MLPConfig, PolicyConfig, make_policy
+    from mopa_rl.models.checkpoint import save_policy
+    from mopa_rl.normalization import NormStats
+
+    stats = {
+        k: NormStats(torch.zeros(n), torch.ones(n), -torch.ones(n), torch.ones(n))
+        for k, n in (("state", 42), ("action", 11))
+    }
+    cfg = PolicyConfig(architecture="state_mlp", mlp=MLPConfig(width=8, depth=1), n_exec=n_exec)
+    save_policy(make_policy(cfg, norm_stats=stats), path)
+    return str(path)
+
+
+def test_policy_settings_name_the_effective_execution(tmp_path) -> None:
+    from mopa_rl.eval.protocol import policy_settings
+    from mopa_rl.eval.runner import PolicySpec
+
+    ckpt = _saved_state_mlp(tmp_path / "policy", n_exec=3)
+    # unset n_exec: the checkpoint's own (3 here, not the library default 2) is recorded
+    own = policy_settings(PolicySpec("checkpoint", ckpt, ema=False))
+    assert own == {
+        "kind": "checkpoint",
+        "checkpoint": ckpt,
+        "ema": False,
+        "n_exec": 3,
+        "noise_scale": 1.0,
+    }
+    given = policy_settings(PolicySpec("checkpoint", ckpt, n_exec=1, noise_scale=0.0))
+    assert given["n_exec"] == 1 and given["noise_scale"] == 0.0 and given["ema"] is True
+    hybrid = policy_settings(PolicySpec("checkpoint", ckpt, demonstrator_dims=(7,)))
+    assert hybrid["demonstrator_dims"] == [7] and hybrid["demonstrator_prob"] == 0.0
+    assert policy_settings(PolicySpec("demonstrator")) == {"kind": "demonstrator"}

@@ -46,6 +46,10 @@ def test_inference_server_gives_the_in_process_episodes(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     protocol = json.loads((out / "results.json").read_text())["protocol"]
     assert protocol["inference_server"]["device"] == "cpu"
+    # how the policy acted is part of the protocol: the checkpoint's own 2 of 4, sampled, EMA
+    assert {k: protocol["policy"][k] for k in ("kind", "ema", "n_exec", "noise_scale")} == {
+        "kind": "checkpoint", "ema": True, "n_exec": 2, "noise_scale": 1.0,
+    }  # fmt: skip
     rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     plan = [EpisodeSpec(SKILL, 0, s) for s in eval_seeds(0, 2)]
     expected = run_episodes(plan, load_policy(tmp_path / "ckpt").eval(), max_steps=6)
