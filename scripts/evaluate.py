@@ -4,6 +4,7 @@
     python scripts/evaluate.py policy=demonstrator suite=MiniHAB-SetTable runs=1 episodes=20 out=EVAL_DIR
     python scripts/evaluate.py checkpoint=RUN_DIR with_demonstrator=true videos=2 workers=2 out=EVAL_DIR
     python scripts/evaluate.py checkpoint=RUN_DIR inference=server workers=8 out=EVAL_DIR
+    python scripts/evaluate.py 'checkpoints={MiniHAB-Pick:RUN_A,MiniHAB-Place:RUN_B,MiniHAB-Drawer:RUN_C,MiniHAB-OpenFridge-v0:RUN_D}' out=EVAL_DIR
 
 For each skill: ``runs`` runs of ``episodes`` held-out episodes (seeds from mopa_rl.splits, disjoint
 from the demo seeds), at most ``max_steps`` steps, chunk execution (2 of 4 actions, then replan).
@@ -24,7 +25,7 @@ from tqdm.auto import tqdm
 
 from mopa_rl.checkpoints import CHECKPOINTS, POLICY_CONFIG, resolve
 from mopa_rl.deprecation import rename_field, renamed
-from mopa_rl.eval.protocol import evaluate_suite, policy_settings, suite_skills
+from mopa_rl.eval.protocol import evaluate_suite, policy_settings, route_skills, suite_skills
 from mopa_rl.eval.report import markdown_table, write_report
 from mopa_rl.eval.runner import PolicySpec
 from mopa_rl.models.checkpoint import read_policy_config
@@ -35,6 +36,10 @@ from mopa_rl.serving import ServerOptions
 class EvaluateConfig:
     checkpoint: str | None = None
     """A run directory (its checkpoints/last is used) or a checkpoint directory."""
+    checkpoints: Any = None
+    """One checkpoint per skill group instead of ``checkpoint``: {suite or skill env id: run or
+    checkpoint directory} (typed Any: Hydra's struct mode refuses new keys in a typed dict). Each skill of ``suite`` is run by the checkpoint whose key covers it
+    (exactly one must), on the same seeds, and the report has one row for the suite."""
     policy: str = "checkpoint"
     """checkpoint | demonstrator."""
     suite: str = "MiniHAB-SetTable"
@@ -81,7 +86,9 @@ class EvaluateConfig:
 ConfigStore.instance().store(name="evaluate_schema", node=EvaluateConfig)
 
 
-def _run(cfg: EvaluateConfig, spec: PolicySpec, out: Path, name: str) -> Any:
+def _run(
+    cfg: EvaluateConfig, spec: PolicySpec | dict[str, PolicySpec], out: Path, name: str
+) -> Any:
     total = len(suite_skills(cfg.suite)) * cfg.runs * cfg.episodes
     with tqdm(total=total, desc=f"eval {name}", unit="ep", dynamic_ncols=True) as bar:
 
@@ -118,29 +125,11 @@ def main(dcfg: Any) -> None:
     out = Path(cfg.out)
     specs = []
     if cfg.policy == "checkpoint":
-        ckpt = resolve(cfg.checkpoint)  # a run, checkpoint, last, best or policy folder
-        name = ckpt.parent.parent.name if ckpt.parent.name == CHECKPOINTS else ckpt.name
-        dims = _check_assist(cfg, ckpt)
-        spec = PolicySpec(
-            "checkpoint",
-            str(ckpt),
-            cfg.ema,
-            cfg.n_exec,
-            dims,
-            cfg.demonstrator_prob,
-            cfg.noise_scale,
-        )
-        label = f"{_model_label(ckpt)} ({name})"
-        if cfg.n_exec is not None:
-            label += f", exec {cfg.n_exec}"
-        if cfg.noise_scale != 1.0:
-            label += f", noise x{cfg.noise_scale:g}"
-        if spec.assisted:
-            label += f" + demonstrator dims {list(dims)} / p={cfg.demonstrator_prob:g}"
-        specs.append((spec, label))
-    elif cfg.demonstrator_dims or cfg.demonstrator_prob:
+        specs.append(_checkpoint_policy(cfg))
+    elif cfg.demonstrator_dims or cfg.demonstrator_prob or cfg.checkpoints:
         raise ValueError(
-            "demonstrator_dims / demonstrator_prob make a checkpoint a hybrid: use policy=checkpoint"
+            "demonstrator_dims / demonstrator_prob make a checkpoint a hybrid and checkpoints= "
+            "names checkpoints: use policy=checkpoint"
         )
     if cfg.policy == "demonstrator" or cfg.with_demonstrator:
         specs.append((PolicySpec("demonstrator"), "demonstrator"))
@@ -167,6 +156,54 @@ def main(dcfg: Any) -> None:
         f"[evaluate] wrote {out / 'results.json'}, {out / 'results.md'}, {out / 'success.png'}"
         + (f", videos in {out / 'videos'}" if cfg.videos else "")
     )
+
+
+def _checkpoint_policy(cfg: EvaluateConfig) -> tuple[PolicySpec | dict[str, PolicySpec], str]:
+    """``checkpoint=`` -> one spec and its row label; ``checkpoints=`` -> ``{key: spec}`` (the
+    keys checked against ``suite`` before any episode runs) and a label naming every run."""
+    if cfg.checkpoint is not None and cfg.checkpoints:
+        raise ValueError("give checkpoint=RUN or checkpoints={suite or skill: RUN, ...}, not both")
+    if cfg.checkpoints is not None and not (
+        isinstance(cfg.checkpoints, dict)
+        and all(isinstance(k, str) and isinstance(v, str) for k, v in cfg.checkpoints.items())
+    ):
+        raise ValueError(
+            f"checkpoints= must map suite or skill names to run directories, e.g. "
+            f"'checkpoints={{MiniHAB-Pick:runs/pick,MiniHAB-Place:runs/place}}'; got {cfg.checkpoints!r}"
+        )
+    paths = dict(cfg.checkpoints) if cfg.checkpoints else {"": cfg.checkpoint}
+    specs: dict[str, PolicySpec] = {}
+    names, models = [], []
+    for key, path in paths.items():
+        ckpt = resolve(path)  # a run, checkpoint, last, best or policy folder
+        names.append(ckpt.parent.parent.name if ckpt.parent.name == CHECKPOINTS else ckpt.name)
+        models.append(_model_label(ckpt))
+        specs[key] = PolicySpec(
+            "checkpoint",
+            str(ckpt),
+            cfg.ema,
+            cfg.n_exec,
+            _check_assist(cfg, ckpt),
+            cfg.demonstrator_prob,
+            cfg.noise_scale,
+        )
+    if cfg.checkpoints:
+        route_skills(specs, suite_skills(cfg.suite))  # a key that covers nothing fails now
+        label = f"{' / '.join(dict.fromkeys(models))} per skill group ({' + '.join(names)})"
+        policy: PolicySpec | dict[str, PolicySpec] = specs
+    else:
+        label = f"{models[0]} ({names[0]})"
+        policy = specs[""]
+    first = next(iter(specs.values()))
+    if cfg.n_exec is not None:
+        label += f", exec {cfg.n_exec}"
+    if cfg.noise_scale != 1.0:
+        label += f", noise x{cfg.noise_scale:g}"
+    if first.assisted:
+        label += (
+            f" + demonstrator dims {list(first.demonstrator_dims)} / p={cfg.demonstrator_prob:g}"
+        )
+    return policy, label
 
 
 def _server_options(cfg: EvaluateConfig) -> ServerOptions | None:

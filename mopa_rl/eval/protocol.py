@@ -8,7 +8,7 @@ evaluation during training). Seeds come from :func:`mopa_rl.splits.eval_seeds` a
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -24,6 +24,7 @@ __all__ = [
     "evaluate_module",
     "evaluate_suite",
     "policy_settings",
+    "route_skills",
     "suite_skills",
 ]
 
@@ -52,12 +53,50 @@ def episode_plan(
     ]
 
 
-def policy_settings(policy: PolicySpec) -> dict[str, Any]:
+def route_skills(routes: Mapping[str, Any], skills: Sequence[str]) -> dict[str, str]:
+    """Which key of ``routes`` covers each skill: ``{skill: key}`` in ``skills``' order.
+
+    A key is a suite name (``"MiniHAB-Pick"``) or one skill's env id; every skill must be covered
+    by exactly one key, and every key must cover a skill of ``skills`` (a typo fails here, not as
+    a silently missing row).
+
+    Raises:
+        ValueError: a skill covered by no key or by two, or a key that covers none of ``skills``.
+    """
+    if not routes:
+        raise ValueError("no routes given: need at least one {suite or skill: checkpoint}")
+    owner: dict[str, str] = {}
+    for key in routes:
+        try:
+            covered = [key] if key in skills else suite_skills(key)
+        except KeyError:
+            raise ValueError(f"route key {key!r} is neither a MiniHAB suite nor a skill") from None
+        mine = [s for s in skills if s in covered]
+        if not mine:
+            raise ValueError(
+                f"route key {key!r} covers none of the evaluated skills {list(skills)}"
+            )
+        for skill in mine:
+            if skill in owner:
+                raise ValueError(
+                    f"skill {skill} is covered by two route keys: {owner[skill]!r} and {key!r}"
+                )
+            owner[skill] = key
+    missing = [s for s in skills if s not in owner]
+    if missing:
+        raise ValueError(f"no route covers {missing}; route keys: {list(routes)}")
+    return {s: owner[s] for s in skills}
+
+
+def policy_settings(policy: PolicySpec | Mapping[str, PolicySpec]) -> dict[str, Any]:
     """How ``policy`` acts, for the report's protocol: a checkpoint's path, EMA weights or not,
     the actions executed per chunk (the checkpoint's own ``n_exec`` when the spec leaves it
     unset), the flow's noise scale and any demonstrator hybrid. Two evaluations that differ only
     here (e.g. ``n_exec=1`` against the default 2 of 4, worth 30 points on Place,
-    docs/results.md) are told apart by ``results.json`` alone."""
+    docs/results.md) are told apart by ``results.json`` alone. A mapping of policies per skill
+    group gives ``{"kind": "routed", "routes": {key: settings}}``."""
+    if not isinstance(policy, PolicySpec):
+        return {"kind": "routed", "routes": {k: policy_settings(v) for k, v in policy.items()}}
     if policy.kind != "checkpoint":
         return {"kind": policy.kind}
     n_exec = policy.n_exec
@@ -83,7 +122,7 @@ def policy_settings(policy: PolicySpec) -> dict[str, Any]:
 
 
 def evaluate_suite(
-    policy: PolicySpec,
+    policy: PolicySpec | Mapping[str, PolicySpec],
     suite: str | Sequence[str],
     *,
     runs: int = 3,
@@ -100,13 +139,16 @@ def evaluate_suite(
 ) -> tuple[SuiteReport, dict[str, Path]]:
     """Evaluate ``policy`` on every skill of ``suite`` and write the report into ``out_dir``
     (``env_kwargs``: more :func:`mopa_rl.envs.make_env` arguments, recorded in the protocol;
-    ``server``: one batched policy copy for all workers, see :func:`run_episodes_parallel`)."""
+    ``server``: one batched policy copy for all workers, see :func:`run_episodes_parallel`).
+
+    ``policy`` may be a mapping ``{suite or skill: PolicySpec}`` (one policy per skill group,
+    :func:`route_skills`): each skill is run by its group's policy on the same seeds, and the
+    report is one row over the whole suite, as if one policy had acted; the protocol records
+    each group's settings under its key."""
     skills = suite_skills(suite)
     plan = episode_plan(skills, runs, episodes, videos)
     out = Path(out_dir)
-    results = run_episodes_parallel(
-        plan,
-        policy,
+    common = dict(
         workers=workers,
         max_steps=max_steps,
         video_dir=out / "videos",
@@ -114,21 +156,38 @@ def evaluate_suite(
         env_kwargs=env_kwargs,
         server=server,
     )
-    label = name or (
-        "demonstrator" if policy.kind == "demonstrator" else Path(policy.path or "policy").name
-    )
+    if isinstance(policy, PolicySpec):
+        results = run_episodes_parallel(plan, policy, **common)
+        served = policy.kind == "checkpoint"
+    else:
+        owner = route_skills(policy, skills)
+        by_episode: dict[tuple[str, int, int], EpisodeResult] = {}
+        for key, spec in policy.items():  # one group at a time: each its own worker processes
+            group = [e for e in plan if owner[e.skill] == key]
+            for r in run_episodes_parallel(group, spec, **common):
+                by_episode[(r.skill, r.run, r.seed)] = r
+        results = [by_episode[(e.skill, e.run, e.seed)] for e in plan]  # the plan's order
+        served = any(spec.kind == "checkpoint" for spec in policy.values())
+    settings = policy_settings(policy)
+    label = name or _default_label(policy)
     report = summarize(label, results, skills)
     protocol = {
         "runs": runs,
         "episodes": episodes,
         "max_steps": max_steps,
         "seeds": "mopa_rl.splits.eval_seeds",
-        "policy": policy_settings(policy),
+        "policy": settings,
         **({"env_kwargs": dict(env_kwargs)} if env_kwargs else {}),
-        **({"inference_server": asdict(server)} if server and policy.kind == "checkpoint" else {}),
+        **({"inference_server": asdict(server)} if server and served else {}),
     }
     paths = write_report(out, [report], results, {"protocol": protocol, **dict(extra or {})})
     return report, paths
+
+
+def _default_label(policy: PolicySpec | Mapping[str, PolicySpec]) -> str:
+    if not isinstance(policy, PolicySpec):
+        return " + ".join(_default_label(spec) for spec in policy.values())
+    return "demonstrator" if policy.kind == "demonstrator" else Path(policy.path or "policy").name
 
 
 def evaluate_module(

@@ -6,7 +6,7 @@ import pytest
 
 from mopa_rl.eval.protocol import episode_plan
 from mopa_rl.eval.runner import EpisodeSpec, _chunks
-from mopa_rl.splits import split_of
+from mopa_rl.splits import eval_seeds, split_of
 
 
 def test_plan_uses_disjoint_held_out_seeds_per_run() -> None:
@@ -71,3 +71,69 @@ def test_policy_settings_name_the_effective_execution(tmp_path) -> None:
     hybrid = policy_settings(PolicySpec("checkpoint", ckpt, demonstrator_dims=(7,)))
     assert hybrid["demonstrator_dims"] == [7] and hybrid["demonstrator_prob"] == 0.0
     assert policy_settings(PolicySpec("demonstrator")) == {"kind": "demonstrator"}
+
+
+def test_routes_cover_each_skill_exactly_once() -> None:
+    from mopa_rl.eval.protocol import route_skills
+
+    skills = ["MiniHAB-PickApple-v0", "MiniHAB-PickBowl-v0", "MiniHAB-OpenFridge-v0"]
+    routes = {"MiniHAB-OpenFridge-v0": "b", "MiniHAB-Pick": "a"}
+    assert route_skills(routes, skills) == {
+        "MiniHAB-PickApple-v0": "MiniHAB-Pick",
+        "MiniHAB-PickBowl-v0": "MiniHAB-Pick",
+        "MiniHAB-OpenFridge-v0": "MiniHAB-OpenFridge-v0",
+    }
+    with pytest.raises(ValueError, match=r"no route covers \['MiniHAB-OpenFridge-v0'\]"):
+        route_skills({"MiniHAB-Pick": "a"}, skills)
+    with pytest.raises(
+        ValueError, match="covered by two route keys: 'MiniHAB-Pick' and 'MiniHAB-PickBowl-v0'"
+    ):
+        route_skills({**routes, "MiniHAB-PickBowl-v0": "c"}, skills)
+    with pytest.raises(ValueError, match="'MiniHAB-Drawer' covers none of the evaluated skills"):
+        route_skills({**routes, "MiniHAB-Drawer": "c"}, skills)
+    with pytest.raises(ValueError, match="'MiniHAB-Pikc' is neither a MiniHAB suite nor a skill"):
+        route_skills({"MiniHAB-Pikc": "a"}, skills)
+    # a skill id outside MiniHAB's registry routes by name (MS-HAB env ids)
+    assert route_skills({"X-v0": 1}, ["X-v0"]) == {"X-v0": "X-v0"}
+
+
+@pytest.mark.sim
+@pytest.mark.slow  # two worker processes that import the simulator: ~40 s
+def test_routed_evaluation_runs_each_skill_with_its_groups_policy(tmp_path) -> None:
+    import json
+
+    import torch
+
+    from mopa_rl.eval.protocol import evaluate_suite
+    from mopa_rl.eval.runner import PolicySpec, run_episodes
+    from mopa_rl.models import load_policy
+
+    skills = ["MiniHAB-OpenDrawer-v0", "MiniHAB-CloseDrawer-v0"]
+    torch.manual_seed(0)
+    a = _saved_state_mlp(tmp_path / "a", n_exec=2)
+    torch.manual_seed(1)  # another policy: the two skills' episodes tell which one acted
+    b = _saved_state_mlp(tmp_path / "b", n_exec=2)
+    routes = {skills[1]: PolicySpec("checkpoint", b), skills[0]: PolicySpec("checkpoint", a)}
+    report, _ = evaluate_suite(
+        routes, skills, runs=1, episodes=2, workers=1, max_steps=6, out_dir=tmp_path / "eval"
+    )
+    rows = [json.loads(x) for x in (tmp_path / "eval" / "episodes.jsonl").read_text().splitlines()]
+    assert [r["skill"] for r in rows] == [skills[0]] * 2 + [skills[1]] * 2  # the suite's order
+    for skill, own, other in ((skills[0], a, b), (skills[1], b, a)):
+        plan = [EpisodeSpec(skill, 0, s) for s in eval_seeds(0, 2)]
+        ran = {
+            p: [
+                (e.seed, e.steps, e.ret)
+                for e in run_episodes(plan, load_policy(p).eval(), max_steps=6)
+            ]
+            for p in (own, other)
+        }
+        assert ran[own] != ran[other]  # the episodes tell the two policies apart
+        assert [(r["seed"], r["steps"], r["ret"]) for r in rows if r["skill"] == skill] == ran[own]
+    protocol = json.loads((tmp_path / "eval" / "results.json").read_text())["protocol"]
+    assert protocol["policy"]["kind"] == "routed"
+    assert {k: v["checkpoint"] for k, v in protocol["policy"]["routes"].items()} == {
+        skills[1]: b,
+        skills[0]: a,
+    }
+    assert [s.skill for s in report.skills] == skills
