@@ -38,6 +38,8 @@ class EnvConfig:
     """MS-HAB only: task, split, target."""
     robot_mesh_keep: float | None = None
     """Render the robot from decimated visual meshes (share of triangles kept); None: original."""
+    freeze_gc: bool = False
+    """Keep what exists once the env is built out of Python's garbage-collector scans."""
 
 
 def make_env_from_config(cfg: Any, **overrides: Any) -> Any:

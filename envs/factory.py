@@ -89,6 +89,7 @@ def make_env(
     info_keys: Mapping[str, torch.dtype] | None = None,
     render_on_demand: bool = False,
     robot_mesh_keep: float | None = None,
+    freeze_gc: bool = False,
     **gym_kwargs: Any,
 ) -> ManiSkillEnv:
     """Build a TorchRL env (:class:`ManiSkillEnv`) for a ManiSkill, MiniHAB or MS-HAB task.
@@ -120,6 +121,9 @@ def make_env(
             asset folder). Simulation and collision geometry are unchanged, only images differ:
             0.25 renders MiniHAB's two cameras about 2x faster (``docs/results.md``). ``None``:
             the original meshes.
+        freeze_gc: keep the objects alive once the env is built out of Python's cyclic garbage
+            collector until the env is closed (:class:`ManiSkillEnv`): less collector time in long
+            stored rollouts; off by default.
         gym_kwargs: forwarded to ``gym.make``.
 
     Raises:
@@ -186,6 +190,7 @@ def make_env(
         seed_range=seed_range,
         info_keys=info_keys,
         render_on_demand=render_on_demand,
+        freeze_gc=freeze_gc,
     )
     if seed is not None:
         env.set_seed(seed)

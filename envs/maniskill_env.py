@@ -15,6 +15,13 @@ then the specs disagree with the data. :class:`ManiSkillEnv` is a dedicated wrap
 - cameras on demand (``render_on_demand=True``): a step whose input says ``"observe_next"`` is
   False (nobody will read the observation it returns, e.g. the chunk executor between replans)
   skips rendering; its images are all zeros. Simulation, rewards and checks are unchanged;
+- optionally (``freeze_gc=True``), the cyclic garbage collector skips what existed when the env
+  was built: a process with torch, SAPIEN and ManiSkill loaded tracks about 500k objects, and
+  with a long rollout stored each full collection scans them all (0.3-0.45 s; at 4000 stored
+  steps the collector took 137 us a step, 69 with the option; docs/results.md). :func:`gc.freeze`
+  keeps them out of its scans until the last env built with it is closed (:func:`gc.unfreeze`).
+  Off by default: cyclic garbage that existed then, or an env dropped without ``close()``, is
+  only reclaimed after that;
 - every episode has a recorded seed (``"episode_seed"``): ``env.reset(seed=s)`` replays it. Seeds
   come from a generator that :meth:`set_seed` seeds, or from ``reset(seed=...)`` (a keyword, not a
   tensordict entry: TorchRL's batched envs pass the previous step's data into ``reset``, which
@@ -24,6 +31,8 @@ then the specs disagree with the data. :class:`ManiSkillEnv` is a dedicated wrap
 
 from __future__ import annotations
 
+import gc
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -63,6 +72,9 @@ class ManiSkillEnv(EnvBase):
         ignore_terminations: end episodes only by truncation (``success``/``fail`` still reported).
         render_on_demand: skip rendering the cameras on steps whose input has ``"observe_next"``
             False (see :data:`mopa_rl.keys.OBSERVE_NEXT_KEY`); their images are zeros.
+        freeze_gc: :func:`gc.freeze` the objects alive once the env is built, until the last env
+            built with it is closed (see the module docstring); ``False`` (default) leaves the
+            garbage collector alone.
         seed_range: ``(low, high)``: episode seeds drawn by the env (``set_seed``) lie in
             ``[low, high)``, e.g. a split of :mod:`mopa_rl.splits` so that online rollouts never
             replay a demonstration or evaluation episode. Default: all of ``[0, 2**31)``.
@@ -93,6 +105,7 @@ class ManiSkillEnv(EnvBase):
         seed_range: tuple[int, int] | None = None,
         info_keys: Mapping[str, torch.dtype] | None = None,
         render_on_demand: bool = False,
+        freeze_gc: bool = False,
     ) -> None:
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {sorted(OBS_MODES)}, got {obs_mode!r}")
@@ -143,6 +156,7 @@ class ManiSkillEnv(EnvBase):
             raise ValueError(f"seed_range must satisfy 0 <= low < high <= 2**31, got {seed_range}")
         self.seed_range = (int(low), int(high))
         self._episode_seed = torch.zeros(num_envs, dtype=torch.int64)
+        self._froze_gc = freeze_gc and _freeze_gc()
 
     # -- public metadata ----------------------------------------------------------------------
     @property
@@ -343,6 +357,9 @@ class ManiSkillEnv(EnvBase):
     def close(self, *, raise_if_closed: bool = True) -> None:
         if getattr(self, "_env", None) is not None:
             self._env.close()
+        if getattr(self, "_froze_gc", False):
+            self._froze_gc = False
+            _release_gc()
         super().close(raise_if_closed=raise_if_closed)
 
     # -- step/reset helpers -------------------------------------------------------------------
@@ -385,7 +402,8 @@ class ManiSkillEnv(EnvBase):
             raise TypeError(
                 f"env {self.env_id!r}: 'action' must be floating point, got {action.dtype}"
             )
-        if not torch.isfinite(action).all():
+        # One reduction finds NaN and inf alike (max propagates NaN): cheaper than isfinite().all().
+        if not math.isfinite(float(action.abs().max())):
             bad = (~torch.isfinite(action)).nonzero().tolist()
             raise ValueError(
                 f"env {self.env_id!r}: 'action' has NaN/inf at (env, dim) {bad}; the env was not stepped"
@@ -450,6 +468,25 @@ class ManiSkillEnv(EnvBase):
 
 
 # -- module helpers ---------------------------------------------------------------------------
+_GC_FREEZERS = 0  # open envs of this process built with freeze_gc
+
+
+def _freeze_gc() -> bool:
+    """Move every object alive now out of the cyclic collector's scans (see the module doc)."""
+    global _GC_FREEZERS
+    gc.freeze()
+    _GC_FREEZERS += 1
+    return True
+
+
+def _release_gc() -> None:
+    """The last freezing env is closed: its objects (and the rest) go back to the collector."""
+    global _GC_FREEZERS
+    _GC_FREEZERS = max(_GC_FREEZERS - 1, 0)
+    if _GC_FREEZERS == 0:
+        gc.unfreeze()
+
+
 def _space_shapes(space: Any) -> dict[str, Any]:
     """Nested dict of shapes from a (batched) gymnasium Dict space."""
     if hasattr(space, "spaces") and isinstance(space.spaces, Mapping):
@@ -490,6 +527,8 @@ def _default_instruction(env_id: str | None) -> str:
 
 def _as_flag(x: Any, batch_size: torch.Size, device: torch.device) -> torch.Tensor:
     """``(B,)`` flags of any dtype -> bool ``(B, 1)``, a fresh tensor (outputs must not alias)."""
+    if torch.is_tensor(x) and x.dtype == torch.bool and x.device == device:
+        return x.clone(memory_format=torch.contiguous_format).view(*batch_size, 1)  # one copy
     x = torch.as_tensor(x, device=device)
     return (x if x.dtype == torch.bool else x != 0).reshape(*batch_size, 1).clone()
 

@@ -92,6 +92,7 @@ class StateComposer:
             keep = [i for i, n in enumerate(joint_names) if n not in drop]
             self._joint_keep = torch.tensor(keep, dtype=torch.long)
         self._n_joints = n_joints
+        self._plan: tuple[tuple[str, str, torch.Tensor | None], ...] | None = None
         is_mshab = all(name in extra for name, _ in MSHAB_EXTRA_FIELDS) and {"qpos", "qvel"} <= set(
             agent
         )
@@ -124,22 +125,36 @@ class StateComposer:
 
     def __call__(self, obs: Mapping[str, Mapping[str, torch.Tensor]]) -> torch.Tensor:
         """Flat state ``(B, D)`` float32 from ``obs`` (ManiSkill's nested dict)."""
+        # Runs on every env step: which entries drop virtual joints is decided once, in _plan.
+        plan = self._plan if self._plan is not None else self._make_plan(obs)
         parts = []
-        for group, key in self.entries:
+        for group, key, keep in plan:
             x = obs[group][key]
             if x.ndim != 2:
                 x = x.unsqueeze(-1) if x.ndim == 1 else x.flatten(1)
+            if keep is not None:
+                x = x.index_select(-1, keep)
+            parts.append(x if x.dtype == torch.float32 else x.float())
+        return torch.cat(parts, dim=-1)
+
+    def _make_plan(
+        self, obs: Mapping[str, Mapping[str, torch.Tensor]]
+    ) -> tuple[tuple[str, str, torch.Tensor | None], ...]:
+        """``(group, key, joint index or None)`` per entry, on the device of ``obs``."""
+        plan = []
+        for group, key in self.entries:
+            x = obs[group][key]
+            keep = None
             if (
                 self._joint_keep is not None
                 and group == "agent"
-                and x.shape[-1] == self._n_joints
                 and key in ("qpos", "qvel")
+                and x.shape[-1] == self._n_joints
             ):
-                if self._joint_keep.device != x.device:
-                    self._joint_keep = self._joint_keep.to(x.device)
-                x = x.index_select(-1, self._joint_keep)
-            parts.append(x if x.dtype == torch.float32 else x.float())
-        return torch.cat(parts, dim=-1)
+                keep = self._joint_keep.to(x.device)
+            plan.append((group, key, keep))
+        self._plan = tuple(plan)
+        return self._plan
 
 
 def camera_frames(

@@ -73,8 +73,11 @@ class Embodiment:
     cameras: tuple[str, ...] = ()
     control_mode: str = "pd_joint_delta_pos"
     state_names: tuple[str, ...] = ()
-    _source_index: torch.Tensor = field(init=False, repr=False, compare=False)
     _fill_values: torch.Tensor = field(init=False, repr=False, compare=False)
+    _native_index: torch.Tensor = field(init=False, repr=False, compare=False)
+    # (device, dtype) -> (native vector with the fill values, native index of each whole-body
+    # entry): to_robot_action runs on every env step, so its constants are built once.
+    _to_robot_cache: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         d = len(self.action_names)
@@ -109,11 +112,13 @@ class Embodiment:
                 f"entry; robot_action_source uses {sorted(used)}"
             )
         object.__setattr__(self, "robot_action_fill", fill)
-        # One gather over [whole-body action, fill values]: a held native entry i reads column
-        # action_dim + i, a driven one reads its whole-body source.
-        src = [d + i if s is None else s for i, s in enumerate(self.robot_action_source)]
-        object.__setattr__(self, "_source_index", torch.tensor(src, dtype=torch.long))
         object.__setattr__(self, "_fill_values", torch.tensor(fill, dtype=torch.float32))
+        native = [0] * d
+        for i, s in enumerate(self.robot_action_source):
+            if s is not None:
+                native[s] = i
+        object.__setattr__(self, "_native_index", torch.tensor(native, dtype=torch.long))
+        object.__setattr__(self, "_to_robot_cache", {})
 
     # -- sizes --------------------------------------------------------------------------------
     @property
@@ -155,9 +160,16 @@ class Embodiment:
                 f"embodiment {self.name!r}: expected whole-body actions of size {self.action_dim}, "
                 f"got shape {tuple(action.shape)}"
             )
-        fill = self._fill_values.to(device=action.device, dtype=action.dtype)
-        padded = torch.cat([action, fill.expand(*action.shape[:-1], -1)], dim=-1)
-        return padded[..., self._source_index.to(action.device)]
+        key = (action.device, action.dtype)
+        cached = self._to_robot_cache.get(key)
+        if cached is None:
+            fill = self._fill_values.to(device=action.device, dtype=action.dtype)
+            cached = (fill, self._native_index.to(action.device))
+            self._to_robot_cache[key] = cached
+        fill, native = cached
+        # The fill vector, broadcast over the batch, with the driven entries written in place.
+        out = fill.expand(*action.shape[:-1], -1).clone()
+        return out.index_copy_(-1, native, action)
 
     def from_robot_action(self, robot_action: torch.Tensor) -> torch.Tensor:
         """Native ``(..., robot_action_dim)`` -> whole-body ``(..., action_dim)`` (held entries dropped)."""
@@ -166,11 +178,7 @@ class Embodiment:
                 f"embodiment {self.name!r}: expected native actions of size "
                 f"{self.robot_action_dim}, got shape {tuple(robot_action.shape)}"
             )
-        order = [0] * self.action_dim
-        for native, src in enumerate(self.robot_action_source):
-            if src is not None:
-                order[src] = native
-        return robot_action[..., order]
+        return robot_action.index_select(-1, self._native_index.to(robot_action.device))
 
     def held_deviation(self, robot_action: torch.Tensor) -> torch.Tensor:
         """Largest ``|value - fill|`` over held entries, per row ``(...)``; 0 when none are held."""

@@ -19,6 +19,22 @@ def test_fetch_whole_body_to_native_puts_each_entry_in_place() -> None:
     torch.testing.assert_close(FETCH.from_robot_action(r), a)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_native_actions_of_any_batch_shape_and_dtype_match_the_layout(dtype: torch.dtype) -> None:
+    emb = Embodiment.from_dict(
+        {**FETCH.to_dict(), "name": "fetch_fill", "robot_action_fill": [0.5] * 13}
+    )
+    a = torch.randn(4, 3, 11, generator=torch.Generator().manual_seed(1)).to(dtype)
+    r = emb.to_robot_action(a)
+    assert r.shape == (4, 3, 13) and r.dtype == dtype
+    for native, src in enumerate(emb.robot_action_source):  # the layout, entry by entry
+        expected = torch.full((4, 3), 0.5, dtype=dtype) if src is None else a[..., src]
+        assert torch.equal(r[..., native], expected), native
+    r[..., 8] = 9.0  # a fresh tensor each call: writing into one output leaves the next alone
+    assert emb.to_robot_action(a)[..., 8].eq(0.5).all()
+    torch.testing.assert_close(emb.from_robot_action(r), a)
+
+
 def test_fetch_branches() -> None:
     a = torch.randn(4, 3, 11, generator=torch.Generator().manual_seed(0))
     man, mob = FETCH.split(a)

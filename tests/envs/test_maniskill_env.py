@@ -197,3 +197,26 @@ def test_seed_range_bounds_the_drawn_episode_seeds() -> None:
     assert seeds <= set(range(1_100_000_000, 1_100_000_010)) and len(seeds) > 1
     with pytest.raises(ValueError, match="seed_range must satisfy"):
         make_env("PickCube-v1", obs_mode="state", seed_range=(5, 5))
+
+
+def test_freeze_gc_keeps_built_objects_out_of_the_collector_until_the_last_env_closes() -> None:
+    import gc
+
+    from mopa_rl.envs import make_env
+
+    assert gc.get_freeze_count() == 0  # off by default: no env built so far froze anything
+    first = make_env("PickCube-v1", obs_mode="state", seed=0, freeze_gc=True)
+    try:
+        frozen = gc.get_freeze_count()
+        assert frozen > 1000  # torch, SAPIEN and ManiSkill objects, the env's own included
+        second = make_env("PickCube-v1", obs_mode="state", seed=1, freeze_gc=True)
+        assert gc.get_freeze_count() > frozen
+        second.close()
+        assert gc.get_freeze_count() > 0  # `first` is open: its objects stay frozen
+        td = first.rollout(3)  # the env works as without the option
+        assert td["next", "observation", "state"].shape == (1, 3, first.state_layout.dim)
+    finally:
+        first.close()
+    assert gc.get_freeze_count() == 0
+    first.close(raise_if_closed=False)  # closing twice does not release another env's freeze
+    assert gc.get_freeze_count() == 0
