@@ -8,8 +8,16 @@ and in RGB mode (two 128x128 cameras):
   (c) ``MultiSyncCollector`` with 1 and 2 worker processes (random policy).
 
 The wrapper's overhead is (b) against (a); its split between our ``_step``/``_reset`` code and
-TorchRL's generic rollout loop is measured by timing the calls. Prints a markdown table and
-writes it (plus JSON) to ``out``.
+TorchRL's generic rollout loop is measured by timing the calls. The same split without the
+simulator's noise, in microseconds per step:
+
+  (d) ``ManiSkillEnv.rollout`` over a free simulator (ManiSkill's ``step``/``reset`` replaced by
+      a recorded output, truncating every ``free_episode`` steps): our code + TorchRL's loop;
+  (e) TorchRL's floor: ``rollout`` of an env with the same specs whose ``_step``/``_reset`` return
+      a copy of a recorded output: what any TorchRL env with these keys pays per step.
+
+The time (b) spends in Python's garbage collector is reported beside them: ``env.freeze_gc=true``
+keeps the ~500k objects alive after the env is built out of its scans (off by default). Prints a markdown table and writes it (plus JSON) to ``out``.
 
     python scripts/bench/env.py                      # defaults
     python scripts/bench/env.py steps=2000 rgb_steps=200 workers=[1,2]
@@ -17,6 +25,7 @@ writes it (plus JSON) to ``out``.
 
 from __future__ import annotations
 
+import gc
 import json
 import statistics
 import time
@@ -29,9 +38,11 @@ import hydra
 import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
+from torchrl.envs import EnvBase
 
 from mopa_rl.envs import ManiSkillEnv
 from mopa_rl.envs.config import EnvConfig, make_env_from_config, register_env_configs
+from mopa_rl.keys import OBSERVE_NEXT_KEY
 
 
 @dataclass
@@ -45,6 +56,12 @@ class BenchEnvConfig:
     """Alternating (a)/(b) repeats; the median is reported."""
     collector_frames: int = 2000
     """Frames per collector measurement in state mode (RGB: a tenth)."""
+    free_steps: int = 1000
+    """Steps per (d)/(e) measurement (state mode only)."""
+    free_repeats: int = 9
+    """Alternating (d)/(e) repeats; the median is reported (single runs vary by 2x here)."""
+    free_episode: int = 50
+    """Episode length of the free simulator of (d)/(e) (a reset every that many steps)."""
     workers: list[int] = field(default_factory=lambda: [1, 2])
     modes: list[str] = field(default_factory=lambda: ["state", "rgb"])
     out: str = "bench_out/env"
@@ -91,8 +108,31 @@ def _raw_loop(env: ManiSkillEnv, robot_actions: torch.Tensor, steps: int) -> flo
     return steps / (time.perf_counter() - t)
 
 
-def _rollout(env: ManiSkillEnv, actions: torch.Tensor, steps: int) -> tuple[float, float, float]:
-    """Steps/s of ``env.rollout`` and the share of wall time in (our code, ManiSkill)."""
+class _GcClock:
+    """Wall time spent in Python's garbage collector while active (``gc.callbacks``)."""
+
+    def __init__(self) -> None:
+        self.total, self._start = 0.0, 0.0
+
+    def __call__(self, phase: str, _info: dict) -> None:
+        if phase == "start":
+            self._start = time.perf_counter()
+        else:
+            self.total += time.perf_counter() - self._start
+
+    def __enter__(self) -> _GcClock:
+        gc.callbacks.append(self)
+        return self
+
+    def __exit__(self, *_exc: Any) -> None:
+        gc.callbacks.remove(self)
+
+
+def _rollout(
+    env: ManiSkillEnv, actions: torch.Tensor, steps: int
+) -> tuple[float, float, float, float]:
+    """Steps/s of ``env.rollout``, the share of wall time in (our code, ManiSkill) and the
+    microseconds per step spent collecting garbage (wherever it happened)."""
     step_timer, reset_timer = _Timer(env._step), _Timer(env._reset)
     sim_step, sim_reset = _Timer(env.gym_env.step), _Timer(env.gym_env.reset)
     env._step, env._reset = step_timer, reset_timer
@@ -101,14 +141,81 @@ def _rollout(env: ManiSkillEnv, actions: torch.Tensor, steps: int) -> tuple[floa
         env.reset()
         for t_ in (step_timer, reset_timer, sim_step, sim_reset):
             t_.total = 0.0
-        t = time.perf_counter()
-        env.rollout(steps, policy=_ReplayPolicy(actions), break_when_any_done=False)
-        wall = time.perf_counter() - t
+        with _GcClock() as gc_clock:
+            t = time.perf_counter()
+            env.rollout(steps, policy=_ReplayPolicy(actions), break_when_any_done=False)
+            wall = time.perf_counter() - t
     finally:
         del env._step, env._reset, env.gym_env.step, env.gym_env.reset
     sim = sim_step.total + sim_reset.total
     ours = step_timer.total + reset_timer.total - sim
-    return steps / wall, ours / wall, sim / wall
+    return steps / wall, ours / wall, sim / wall, 1e6 * gc_clock.total / steps
+
+
+class _FloorEnv(EnvBase):
+    """An env with ``env``'s specs whose steps and resets return shallow copies of recorded
+    outputs (new tensordicts over the same tensors): the least any env with these keys does."""
+
+    batch_locked = True
+
+    def __init__(self, env: ManiSkillEnv, reset_td: Any, step_td: Any, episode: int) -> None:
+        super().__init__(device=env.device, batch_size=env.batch_size)
+        self.observation_spec = env.observation_spec.clone()
+        self.action_spec = env.action_spec.clone()
+        self.reward_spec = env.reward_spec.clone()
+        self.done_spec = env.done_spec.clone()
+        if env.state_spec is not None and len(env.state_spec.keys()):
+            self.state_spec = env.state_spec.clone()
+        last = step_td.clone()
+        last["truncated"].fill_(True)
+        last["done"].fill_(True)
+        self._reset_td, self._step_td, self._last_td = reset_td, step_td, last
+        self._episode, self._t = episode, 0
+
+    def _reset(self, tensordict: Any = None, **kwargs: Any) -> Any:
+        self._t = 0
+        return self._reset_td.copy()
+
+    def _step(self, tensordict: Any) -> Any:
+        self._t += 1
+        return (self._last_td if self._t % self._episode == 0 else self._step_td).copy()
+
+    def _set_seed(self, seed: int | None) -> None:
+        pass
+
+
+def _free_sim_rollouts(
+    env: ManiSkillEnv, actions: torch.Tensor, steps: int, episode: int
+) -> tuple[float, float]:
+    """(d) and (e): microseconds per step of ``rollout`` over a free simulator and of the floor."""
+    gym_env = env.gym_env
+    obs, info = gym_env.reset(seed=0)
+    step_out = gym_env.step(env.embodiment.to_robot_action(actions[0]))
+    t = [0]
+
+    def free_step(_action: Any) -> tuple:
+        t[0] += 1
+        o, r, terminated, _, i = step_out
+        return o, r, terminated, torch.tensor([t[0] % episode == 0]), i
+
+    def free_reset(*_args: Any, **_kwargs: Any) -> tuple:
+        t[0] = 0
+        return obs, info
+
+    reset_td = env.reset()
+    step_td = env.step(reset_td.set("action", actions[0]))["next"].exclude(OBSERVE_NEXT_KEY)
+    floor = _FloorEnv(env, reset_td.exclude("action"), step_td, episode)
+    gym_env.step, gym_env.reset = free_step, free_reset
+    try:
+        out = []
+        for e in (env, floor):
+            e.reset()
+            t0 = time.perf_counter()
+            e.rollout(steps, policy=_ReplayPolicy(actions), break_when_any_done=False)
+            out.append(1e6 * (time.perf_counter() - t0) / steps)
+    finally:
+        del gym_env.step, gym_env.reset
+    return out[0], out[1]
 
 
 def _collector_fps(cfg: BenchEnvConfig, mode: str, workers: int, frames: int) -> float:
@@ -142,13 +249,20 @@ def _bench_mode(cfg: BenchEnvConfig, mode: str) -> dict[str, Any]:
     actions = torch.rand(steps, *env.action_spec.shape, generator=gen) * 2 - 1
     robot_actions = env.embodiment.to_robot_action(actions)
     _raw_loop(env, robot_actions, min(steps, 50))  # warm-up
-    raw, wrapped, ours, sim = [], [], [], []
+    raw, wrapped, ours, sim, gc_us = [], [], [], [], []
     for _ in range(cfg.repeats):
         raw.append(_raw_loop(env, robot_actions, steps))
-        r, o, s = _rollout(env, actions, steps)
+        r, o, s, g = _rollout(env, actions, steps)
         wrapped.append(r)
         ours.append(o)
         sim.append(s)
+        gc_us.append(g)
+    free, floor = [], []
+    if mode == "state":
+        for _ in range(cfg.free_repeats):
+            d, e = _free_sim_rollouts(env, actions, cfg.free_steps, cfg.free_episode)
+            free.append(d)
+            floor.append(e)
     env.close()
     row: dict[str, Any] = {
         "mode": mode,
@@ -156,8 +270,14 @@ def _bench_mode(cfg: BenchEnvConfig, mode: str) -> dict[str, Any]:
         "rollout_steps_per_s": statistics.median(wrapped),
         "share_ours": statistics.median(ours),
         "share_sim": statistics.median(sim),
+        "gc_us_per_step": statistics.median(gc_us),
+        "freeze_gc": bool(cfg.env.freeze_gc),
     }
     row["overhead"] = row["raw_gym_steps_per_s"] / row["rollout_steps_per_s"] - 1
+    if free:
+        row["free_sim_us_per_step"] = statistics.median(free)
+        row["torchrl_floor_us_per_step"] = statistics.median(floor)
+        row["raw_us_per_step"] = 1e6 / row["raw_gym_steps_per_s"]
     frames = cfg.collector_frames if mode == "state" else max(cfg.collector_frames // 10, 100)
     for w in cfg.workers:
         row[f"collector_{w}w_fps"] = _collector_fps(cfg, mode, w, frames)
@@ -175,6 +295,7 @@ def _table(rows: list[dict[str, Any]], workers: list[int]) -> str:
         "overhead (b vs a)",
         "of which ours",
         "of which TorchRL",
+        "garbage collection, us/step",
     ]
     head += [f"(c) collector {w}w frames/s" for w in workers]
     if len(workers) > 1:
@@ -191,10 +312,33 @@ def _table(rows: list[dict[str, Any]], workers: list[int]) -> str:
             f"{100 * r['overhead']:+.1f}%",
             f"{100 * ours_rel:.1f}%",
             f"{100 * torchrl_rel:.1f}%",
+            f"{r['gc_us_per_step']:.0f}",
         ]
         cells += [f"{r[f'collector_{w}w_fps']:.1f}" for w in workers]
         if len(workers) > 1:
             cells.append(f"{r['collector_scaling']:.2f}x")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _free_sim_table(rows: list[dict[str, Any]]) -> str:
+    """(d)/(e): the per-step overhead in microseconds, and as a share of a raw step."""
+    head = [
+        "mode",
+        "raw step us",
+        "(d) rollout, free simulator, us/step",
+        "(e) TorchRL floor, us/step",
+        "ours (d - e), us/step",
+        "ours / raw step",
+        "floor / raw step",
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        if "free_sim_us_per_step" not in r:
+            continue
+        raw, d, e = r["raw_us_per_step"], r["free_sim_us_per_step"], r["torchrl_floor_us_per_step"]
+        cells = [r["mode"], f"{raw:.0f}", f"{d:.0f}", f"{e:.0f}", f"{d - e:.0f}"]
+        cells += [f"{100 * (d - e) / raw:.1f}%", f"{100 * e / raw:.1f}%"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -205,6 +349,8 @@ def main(cfg: Any) -> None:
     torch.set_num_threads(1)
     rows = [_bench_mode(bench, mode) for mode in bench.modes]
     table = _table(rows, list(bench.workers))
+    if any("free_sim_us_per_step" in r for r in rows):
+        table += "\n\n" + _free_sim_table(rows)
     print(f"\nenv {bench.env.env_id}, {torch.get_num_threads()} torch thread(s), CPU backend\n")
     print(table)
     out = Path(bench.out)

@@ -47,6 +47,9 @@ def test_bench_env_smoke(tmp_path: Path) -> None:
         "steps=20",
         "repeats=1",
         "collector_frames=20",
+        "free_steps=30",
+        "free_repeats=1",
+        "free_episode=10",
         "workers=[1]",
         "modes=[state]",
         f"out={out}",
@@ -54,6 +57,8 @@ def test_bench_env_smoke(tmp_path: Path) -> None:
     (row,) = json.loads((out / "bench_env.json").read_text())
     assert row["mode"] == "state" and row["raw_gym_steps_per_s"] > 0
     assert row["rollout_steps_per_s"] > 0 and row["collector_1w_fps"] > 0
+    assert row["free_sim_us_per_step"] > 0 and row["torchrl_floor_us_per_step"] > 0
+    assert "TorchRL floor" in (out / "bench_env.md").read_text()
     assert (out / "bench_env.md").is_file()
 
 
