@@ -3,6 +3,7 @@ port, prints where, and answers a client with the in-process chunk for the reque
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -41,6 +42,9 @@ def test_serve_script_answers_a_client_like_the_policy_in_process(tmp_path: Path
         [sys.executable, str(ROOT / "scripts" / "serve.py"), f"checkpoint={tmp_path / 'ckpt'}",
          "port=0", "device=cpu"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+        # Bit-equal chunks need the same intra-op thread count as this process (an earlier
+        # in-process training test may have set it to one).
+        env={**os.environ, "OMP_NUM_THREADS": str(torch.get_num_threads())},
     )  # fmt: skip
     try:
         lines = []
