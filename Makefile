@@ -4,6 +4,10 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 export MS_ASSET_DIR ?= $(CURDIR)/.maniskill
 PYTEST_ARGS ?=
+# Test processes (pytest-xdist; whole files per process, so module fixtures are built once),
+# each on one torch thread: 2 on the 2-core machines. PYTEST_WORKERS=0 runs in this process.
+PYTEST_WORKERS ?= 2
+PYTEST_PARALLEL = $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
 
 .PHONY: setup test test-fast quickstart lint format bench-env wheel clean
 
@@ -11,11 +15,11 @@ setup:
 	@bash scripts/setup.sh
 
 test: setup
-	$(PY) -m pytest $(PYTEST_ARGS)
+	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(PY) -m pytest $(PYTEST_PARALLEL) $(PYTEST_ARGS)
 
 # Everything but the slow tests (a quick check while developing).
 test-fast: setup
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(PY) -m pytest $(PYTEST_PARALLEL) -m "not slow" $(PYTEST_ARGS)
 
 quickstart: setup
 	$(PY) scripts/quickstart.py
