@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 
 from mopa_rl.checkpoints import CHECKPOINTS, POLICY_CONFIG, resolve
 from mopa_rl.deprecation import rename_field, renamed
-from mopa_rl.eval.protocol import evaluate_suite, policy_settings, route_skills, suite_skills
+from mopa_rl.eval.protocol import evaluate_suite, route_skills, suite_protocol, suite_skills
 from mopa_rl.eval.report import markdown_table, write_report
 from mopa_rl.eval.runner import PolicySpec
 from mopa_rl.models.checkpoint import read_policy_config
@@ -107,13 +107,13 @@ def _run(
             out_dir=out,
             name=name,
             on_result=tick,
-            env_kwargs=(
-                {"robot_mesh_keep": cfg.robot_mesh_keep}
-                if cfg.robot_mesh_keep is not None
-                else None
-            ),
+            env_kwargs=_env_kwargs(cfg),
             server=_server_options(cfg),
         )
+
+
+def _env_kwargs(cfg: EvaluateConfig) -> dict[str, Any] | None:
+    return {"robot_mesh_keep": cfg.robot_mesh_keep} if cfg.robot_mesh_keep is not None else None
 
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="evaluate")
@@ -142,13 +142,14 @@ def main(dcfg: Any) -> None:
         # One table with a row per policy; the first is the primary result at the top level, and
         # the top-level episodes.jsonl is the primary's alone (demonstrator/episodes.jsonl the
         # demonstrator's), so scripts/compare.py can pair either with another evaluation.
-        protocol = {
-            "runs": cfg.runs,
-            "episodes": cfg.episodes,
-            "max_steps": cfg.max_steps,
-            "seeds": "mopa_rl.splits.eval_seeds",
-            "policy": policy_settings(specs[0][0]),
-        }
+        protocol = suite_protocol(
+            specs[0][0],
+            runs=cfg.runs,
+            episodes=cfg.episodes,
+            max_steps=cfg.max_steps,
+            env_kwargs=_env_kwargs(cfg),
+            server=_server_options(cfg),
+        )
         write_report(out, reports, _episodes(out), {"protocol": protocol})
     table = markdown_table(reports)
     print("\n" + table + "\n")

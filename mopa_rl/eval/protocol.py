@@ -25,6 +25,7 @@ __all__ = [
     "evaluate_suite",
     "policy_settings",
     "route_skills",
+    "suite_protocol",
     "suite_skills",
 ]
 
@@ -158,7 +159,6 @@ def evaluate_suite(
     )
     if isinstance(policy, PolicySpec):
         results = run_episodes_parallel(plan, policy, **common)
-        served = policy.kind == "checkpoint"
     else:
         owner = route_skills(policy, skills)
         by_episode: dict[tuple[str, int, int], EpisodeResult] = {}
@@ -167,21 +167,43 @@ def evaluate_suite(
             for r in run_episodes_parallel(group, spec, **common):
                 by_episode[(r.skill, r.run, r.seed)] = r
         results = [by_episode[(e.skill, e.run, e.seed)] for e in plan]  # the plan's order
-        served = any(spec.kind == "checkpoint" for spec in policy.values())
-    settings = policy_settings(policy)
     label = name or _default_label(policy)
     report = summarize(label, results, skills)
-    protocol = {
+    protocol = suite_protocol(
+        policy,
+        runs=runs,
+        episodes=episodes,
+        max_steps=max_steps,
+        env_kwargs=env_kwargs,
+        server=server,
+    )
+    paths = write_report(out, [report], results, {"protocol": protocol, **dict(extra or {})})
+    return report, paths
+
+
+def suite_protocol(
+    policy: PolicySpec | Mapping[str, PolicySpec],
+    *,
+    runs: int,
+    episodes: int,
+    max_steps: int,
+    env_kwargs: Mapping[str, Any] | None = None,
+    server: ServerOptions | None = None,
+) -> dict[str, Any]:
+    """What a report of :func:`evaluate_suite` records as its ``"protocol"``: the episode plan,
+    the seeds, the policy's settings, the env options and (when a checkpoint was served) the
+    inference server's."""
+    specs = [policy] if isinstance(policy, PolicySpec) else list(policy.values())
+    served = any(spec.kind == "checkpoint" for spec in specs)
+    return {
         "runs": runs,
         "episodes": episodes,
         "max_steps": max_steps,
         "seeds": "mopa_rl.splits.eval_seeds",
-        "policy": settings,
+        "policy": policy_settings(policy),
         **({"env_kwargs": dict(env_kwargs)} if env_kwargs else {}),
         **({"inference_server": asdict(server)} if server and served else {}),
     }
-    paths = write_report(out, [report], results, {"protocol": protocol, **dict(extra or {})})
-    return report, paths
 
 
 def _default_label(policy: PolicySpec | Mapping[str, PolicySpec]) -> str:

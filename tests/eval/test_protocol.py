@@ -73,6 +73,36 @@ def test_policy_settings_name_the_effective_execution(tmp_path) -> None:
     assert policy_settings(PolicySpec("demonstrator")) == {"kind": "demonstrator"}
 
 
+def test_suite_protocol_records_env_options_and_a_served_checkpoints_server(tmp_path) -> None:
+    from mopa_rl.eval.protocol import policy_settings, suite_protocol
+    from mopa_rl.eval.runner import PolicySpec
+    from mopa_rl.serving import ServerOptions
+
+    ckpt = PolicySpec("checkpoint", _saved_state_mlp(tmp_path / "policy", n_exec=3))
+    server = ServerOptions(max_batch_size=4)
+    plan = {"runs": 2, "episodes": 5, "max_steps": 50}
+    served = suite_protocol(ckpt, **plan, env_kwargs={"robot_mesh_keep": 0.25}, server=server)
+    assert served == {
+        **plan,
+        "seeds": "mopa_rl.splits.eval_seeds",
+        "policy": policy_settings(ckpt),
+        "env_kwargs": {"robot_mesh_keep": 0.25},
+        "inference_server": {
+            "max_batch_size": 4,
+            "min_batch_size": 1,
+            "timeout": 0.002,
+            "device": None,
+        },
+    }
+    # a demonstrator is never served, and no env options means no entry
+    plain = suite_protocol(PolicySpec("demonstrator"), **plan, server=server)
+    assert "inference_server" not in plain and "env_kwargs" not in plain
+    routed = suite_protocol(
+        {"MiniHAB-Pick": PolicySpec("demonstrator"), "MiniHAB-Place": ckpt}, **plan, server=server
+    )
+    assert routed["policy"]["kind"] == "routed" and "inference_server" in routed
+
+
 def test_routes_cover_each_skill_exactly_once() -> None:
     from mopa_rl.eval.protocol import route_skills
 
