@@ -14,7 +14,8 @@ simulator's noise, in microseconds per step:
   (d) ``ManiSkillEnv.rollout`` over a free simulator (ManiSkill's ``step``/``reset`` replaced by
       a recorded output, truncating every ``free_episode`` steps): our code + TorchRL's loop;
   (e) TorchRL's floor: ``rollout`` of an env with the same specs whose ``_step``/``_reset`` return
-      a copy of a recorded output: what any TorchRL env with these keys pays per step.
+      a shallow copy of a recorded output: what any TorchRL env with these keys pays per step;
+      also without the language instruction, the ``info`` entries or both (what each costs).
 
 The time (b) spends in Python's garbage collector is reported beside them: ``env.freeze_gc=true``
 keeps the ~500k objects alive after the env is built out of its scans (off by default). Prints a markdown table and writes it (plus JSON) to ``out``.
@@ -158,9 +159,14 @@ class _FloorEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, env: ManiSkillEnv, reset_td: Any, step_td: Any, episode: int) -> None:
+    def __init__(
+        self, env: ManiSkillEnv, reset_td: Any, step_td: Any, episode: int, drop: tuple = ()
+    ) -> None:
         super().__init__(device=env.device, batch_size=env.batch_size)
         self.observation_spec = env.observation_spec.clone()
+        for key in drop:  # the floor without these entries (what carrying them costs)
+            del self.observation_spec[key]
+        reset_td, step_td = reset_td.exclude(*drop), step_td.exclude(*drop)
         self.action_spec = env.action_spec.clone()
         self.reward_spec = env.reward_spec.clone()
         self.done_spec = env.done_spec.clone()
@@ -184,10 +190,20 @@ class _FloorEnv(EnvBase):
         pass
 
 
+#: Floors of (e) measured besides the full one: without the entries named (their cost per step).
+FLOOR_VARIANTS: dict[str, tuple[str, ...]] = {
+    "all keys": (),
+    "no instruction": ("language_instruction",),
+    "no info": ("info",),
+    "neither": ("language_instruction", "info"),
+}
+
+
 def _free_sim_rollouts(
     env: ManiSkillEnv, actions: torch.Tensor, steps: int, episode: int
-) -> tuple[float, float]:
-    """(d) and (e): microseconds per step of ``rollout`` over a free simulator and of the floor."""
+) -> tuple[float, dict[str, float]]:
+    """(d) and (e): microseconds per step of ``rollout`` over a free simulator and of the floor
+    (for each of :data:`FLOOR_VARIANTS`)."""
     gym_env = env.gym_env
     obs, info = gym_env.reset(seed=0)
     step_out = gym_env.step(env.embodiment.to_robot_action(actions[0]))
@@ -204,18 +220,21 @@ def _free_sim_rollouts(
 
     reset_td = env.reset()
     step_td = env.step(reset_td.set("action", actions[0]))["next"].exclude(OBSERVE_NEXT_KEY)
-    floor = _FloorEnv(env, reset_td.exclude("action"), step_td, episode)
+    envs = {"free simulator": env} | {
+        name: _FloorEnv(env, reset_td.exclude("action"), step_td, episode, drop)
+        for name, drop in FLOOR_VARIANTS.items()
+    }
     gym_env.step, gym_env.reset = free_step, free_reset
     try:
-        out = []
-        for e in (env, floor):
+        out = {}
+        for name, e in envs.items():
             e.reset()
             t0 = time.perf_counter()
             e.rollout(steps, policy=_ReplayPolicy(actions), break_when_any_done=False)
-            out.append(1e6 * (time.perf_counter() - t0) / steps)
+            out[name] = 1e6 * (time.perf_counter() - t0) / steps
     finally:
         del gym_env.step, gym_env.reset
-    return out[0], out[1]
+    return out.pop("free simulator"), out
 
 
 def _collector_fps(cfg: BenchEnvConfig, mode: str, workers: int, frames: int) -> float:
@@ -257,12 +276,12 @@ def _bench_mode(cfg: BenchEnvConfig, mode: str) -> dict[str, Any]:
         ours.append(o)
         sim.append(s)
         gc_us.append(g)
-    free, floor = [], []
+    free, floors = [], []
     if mode == "state":
         for _ in range(cfg.free_repeats):
             d, e = _free_sim_rollouts(env, actions, cfg.free_steps, cfg.free_episode)
             free.append(d)
-            floor.append(e)
+            floors.append(e)
     env.close()
     row: dict[str, Any] = {
         "mode": mode,
@@ -276,7 +295,10 @@ def _bench_mode(cfg: BenchEnvConfig, mode: str) -> dict[str, Any]:
     row["overhead"] = row["raw_gym_steps_per_s"] / row["rollout_steps_per_s"] - 1
     if free:
         row["free_sim_us_per_step"] = statistics.median(free)
-        row["torchrl_floor_us_per_step"] = statistics.median(floor)
+        row["torchrl_floor_us_per_step"] = statistics.median(f["all keys"] for f in floors)
+        row["torchrl_floor_variants_us_per_step"] = {
+            name: statistics.median(f[name] for f in floors) for name in FLOOR_VARIANTS
+        }
         row["raw_us_per_step"] = 1e6 / row["raw_gym_steps_per_s"]
     frames = cfg.collector_frames if mode == "state" else max(cfg.collector_frames // 10, 100)
     for w in cfg.workers:
@@ -340,6 +362,18 @@ def _free_sim_table(rows: list[dict[str, Any]]) -> str:
         cells = [r["mode"], f"{raw:.0f}", f"{d:.0f}", f"{e:.0f}", f"{d - e:.0f}"]
         cells += [f"{100 * (d - e) / raw:.1f}%", f"{100 * e / raw:.1f}%"]
         lines.append("| " + " | ".join(cells) + " |")
+    variants = [r for r in rows if "torchrl_floor_variants_us_per_step" in r]
+    if variants:
+        lines += [
+            "",
+            "| mode | " + " | ".join(f"(e) floor, {n}, us/step" for n in FLOOR_VARIANTS) + " |",
+        ]
+        lines.append("|" + "---|" * (len(FLOOR_VARIANTS) + 1))
+        for r in variants:
+            v = r["torchrl_floor_variants_us_per_step"]
+            lines.append(
+                f"| {r['mode']} | " + " | ".join(f"{v[n]:.0f}" for n in FLOOR_VARIANTS) + " |"
+            )
     return "\n".join(lines)
 
 

@@ -58,6 +58,12 @@ def test_bench_env_smoke(tmp_path: Path) -> None:
     assert row["mode"] == "state" and row["raw_gym_steps_per_s"] > 0
     assert row["rollout_steps_per_s"] > 0 and row["collector_1w_fps"] > 0
     assert row["free_sim_us_per_step"] > 0 and row["torchrl_floor_us_per_step"] > 0
+    assert set(row["torchrl_floor_variants_us_per_step"]) == {
+        "all keys",
+        "no instruction",
+        "no info",
+        "neither",
+    }
     assert "TorchRL floor" in (out / "bench_env.md").read_text()
     assert (out / "bench_env.md").is_file()
 
