@@ -17,8 +17,10 @@ when it was built and only placements are redrawn per episode.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import zlib
+from collections.abc import Callable, Iterator
 from typing import Any, ClassVar
 from unittest import mock
 
@@ -76,6 +78,9 @@ class MiniHABEnv(BaseEnv):
     SUPPORTED_ROBOTS: ClassVar[list[str]] = ["fetch"]
     agent: Fetch
     skill: ClassVar[SkillSpec]
+    #: Read each pose once per step/reset for its info, observation and reward (see
+    #: :meth:`_read`; the values are bit-equal). ``False``: every read afresh (benchmarks).
+    read_once: bool = True
 
     def __init__(
         self,
@@ -90,6 +95,7 @@ class MiniHABEnv(BaseEnv):
         self._layouts: list[EpisodeLayout | None] = [None] * num_envs
         self._object_sets: list[ObjectSet] = []
         self._clears, self._closing = 0, False
+        self._in_transition, self._state_memo = False, None
         super().__init__(
             *args,
             robot_uids=robot_uids,
@@ -127,7 +133,9 @@ class MiniHABEnv(BaseEnv):
 
     def target_pose(self) -> Pose:
         """World pose of what the skill manipulates: the object, or the handle ``(B, 7)``."""
-        return self.furniture.handle_pose() if self.articulated else self.target.pose
+        return self._read(
+            "target", lambda: self.furniture.handle_pose() if self.articulated else self.target.pose
+        )
 
     @property
     def object_sets(self) -> list[ObjectSet]:
@@ -313,6 +321,55 @@ class MiniHABEnv(BaseEnv):
         qpos[:, -2:] = torch.tensor(opening, dtype=qpos.dtype).unsqueeze(1)
         self.agent.robot.set_qpos(qpos)
 
+    # -- one read of each pose per transition ------------------------------------------------
+    def step(self, action: Any) -> tuple:
+        with self._transition():
+            return super().step(action)
+
+    def reset(self, seed: Any = None, options: dict | None = None) -> tuple:
+        with self._transition():
+            return super().reset(seed=seed, options=options)
+
+    def get_info(self) -> dict:
+        # Inside step()/reset(), get_info() is the first read of the state the transition ends
+        # in (after the physics, after the episode's placement); get_obs() and get_reward()
+        # follow on that same state, so from here on each pose is read once.
+        self._state_memo = {} if self._in_transition else None
+        return super().get_info()
+
+    @contextlib.contextmanager
+    def _transition(self) -> Iterator[None]:
+        self._in_transition, self._state_memo = True, None
+        try:
+            yield
+        finally:
+            self._in_transition, self._state_memo = False, None
+
+    def _read(self, name: str, compute: Callable[[], Any]) -> Any:
+        """``compute()``, once per transition while its info, observation and reward are built.
+
+        They read the same poses several times (the gripper's in the checks, the observation and
+        the reward), and each read is a few dozen tiny torch ops of ManiSkill's batched pose
+        maths: about 40% of a state-mode step. Outside a step or reset (a demonstrator, a test,
+        code that moves things between steps) every call computes afresh.
+        """
+        memo = self._state_memo
+        if memo is None or not self.read_once:
+            return compute()
+        if name not in memo:
+            memo[name] = compute()
+        return memo[name]
+
+    def _base_pose(self) -> Pose:
+        return self._read("base", lambda: self.agent.base_link.pose)
+
+    def _tcp_link_pose(self) -> Pose:
+        return self._read("tcp_link", lambda: self.agent.tcp.pose)
+
+    def _tcp_pos(self) -> torch.Tensor:
+        """The fingers' midpoint ``(B, 3)`` (Fetch's ``tcp_pose.p``)."""
+        return self._read("tcp_pos", lambda: self.agent.tcp_pose.p)
+
     # -- evaluation -------------------------------------------------------------------------
     def _robot_force(self) -> torch.Tensor:
         """Per-step contact force on the robot (fingers excluded), and its running sum ``(B,)``.
@@ -333,7 +390,7 @@ class MiniHABEnv(BaseEnv):
         body = self.furniture.link if self.articulated else self.target
         contacts = self.agent.is_grasping(body, max_angle=C.PICK.grasp_max_angle)
         near = (
-            torch.linalg.norm(self.target_pose().p - self.agent.tcp.pose.p, dim=1)
+            torch.linalg.norm(self.target_pose().p - self._tcp_link_pose().p, dim=1)
             < _GRASP_REACH[self.skill.obj]
         )
         fresh = self.elapsed_steps > 0
@@ -341,15 +398,19 @@ class MiniHABEnv(BaseEnv):
 
     def ee_rest_world_pos(self) -> torch.Tensor:
         """MS-HAB's end-effector resting position in the world ``(B, 3)``."""
-        rest = Pose.create_from_pq(p=torch.tensor(C.EE_REST_POS_WRT_BASE, device=self.device))
-        return (self.agent.base_link.pose * rest).p
+
+        def compute() -> torch.Tensor:
+            rest = Pose.create_from_pq(p=torch.tensor(C.EE_REST_POS_WRT_BASE, device=self.device))
+            return (self._base_pose() * rest).p
+
+        return self._read("ee_rest", compute)
 
     def evaluate(self) -> dict[str, torch.Tensor]:
         force = self._robot_force()
         robot = self.agent.robot
         args = dict(
             is_grasped=self.is_grasped(),
-            tcp_pos=self.agent.tcp_pose.p,
+            tcp_pos=self._tcp_pos(),
             ee_rest_pos=self.ee_rest_world_pos(),
             qpos=robot.get_qpos(),
             qvel=robot.get_qvel(),
@@ -360,7 +421,7 @@ class MiniHABEnv(BaseEnv):
             info = self._articulation_checks(args)
             info["fail"] = ~info["cumulative_force_within_limit"]
         else:
-            obj_pos = self.target.pose.p
+            obj_pos = self.target_pose().p
             if self.skill.verb == "pick":
                 info = C.pick_checks(**args)
             else:
@@ -391,7 +452,7 @@ class MiniHABEnv(BaseEnv):
         return obs
 
     def _get_obs_extra(self, info: dict) -> dict[str, torch.Tensor]:
-        base_inv = self.agent.base_link.pose.inv()
+        base_inv = self._base_pose().inv()
         goal = torch.zeros(self.num_envs, 3, device=self.device)
         obj = base_inv * self.target_pose()
         if self.skill.verb == "place":
@@ -399,7 +460,7 @@ class MiniHABEnv(BaseEnv):
         elif self.articulated:  # MS-HAB's Open/Close goal: the handle's position
             goal = obj.p
         return {
-            "tcp_pose_wrt_base": vectorize_pose(base_inv * self.agent.tcp.pose),
+            "tcp_pose_wrt_base": vectorize_pose(base_inv * self._tcp_link_pose()),
             "obj_pose_wrt_base": vectorize_pose(obj),
             "goal_pos_wrt_base": goal,
             "is_grasped": info["is_grasped"],
@@ -409,9 +470,9 @@ class MiniHABEnv(BaseEnv):
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict) -> torch.Tensor:
         """Staged reward in [0, 5] (see :mod:`.checks`)."""
         common = dict(
-            base_xy=self.agent.base_link.pose.p[:, :2],
+            base_xy=self._base_pose().p[:, :2],
             obj_pos=self.target_pose().p,
-            tcp_pos=self.agent.tcp_pose.p,
+            tcp_pos=self._tcp_pos(),
             ee_rest_pos=self.ee_rest_world_pos(),
         )
         if self.articulated:

@@ -50,7 +50,8 @@ class FurnitureTarget:
         """The handle's pose (world): its grasp point, with the moving link's orientation."""
         local = torch.tensor(self.spec.handle_closed, dtype=torch.float32)
         # The link frame is the world frame of the closed piece (see .furniture).
-        return self.link.pose * Pose.create_from_pq(p=local.to(self.link.pose.p.device))
+        pose = self.link.pose  # one read: each is a pose fetch and a few tensor ops
+        return pose * Pose.create_from_pq(p=local.to(pose.p.device))
 
     def set_qpos(self, env_idx: torch.Tensor, q: torch.Tensor) -> None:
         """Set the joint of sub-envs ``env_idx`` to ``q`` ``(len(env_idx),)``, at rest."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from mani_skill.utils.structs.pose import vectorize_pose
 from torchrl.envs.utils import check_env_specs
 
 from mopa_rl import keys
@@ -97,6 +98,46 @@ def test_place_starts_with_the_object_held_at_rest(minihab_env, hold, env_id: st
     assert bool(td["info", "is_grasped"]), "the squeezed object must stay in the hand"
     assert torch.linalg.norm(sim.target.pose.p - sim.agent.tcp.pose.p) < 0.16
     assert bool(td["info", "ee_rest"]) and not bool(td["fail"])
+
+
+def _same(a: object, b: object, where: str) -> None:
+    """Bit-equal nested dicts of tensors (observations, infos)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), where
+        for k in a:
+            _same(a[k], b[k], f"{where}/{k}")
+    else:
+        assert torch.equal(torch.as_tensor(a), torch.as_tensor(b)), where
+
+
+@pytest.mark.parametrize(
+    "env_id", ["MiniHAB-PickApple-v0", "MiniHAB-PlaceBowl-v0", "MiniHAB-OpenDrawer-v0"]
+)
+def test_poses_read_once_per_step_equal_fresh_reads(minihab_env, env_id: str) -> None:
+    """A step or reset reads each pose once for its info, observation and reward: all three
+    must be bit-equal to what fresh reads of the same state give (called between steps, where
+    nothing is remembered), and a pose changed between steps must show at once."""
+    env = minihab_env(env_id)
+    gym_env, sim = env.gym_env, env.gym_env.unwrapped
+    gen = torch.Generator().manual_seed(3)
+    obs, info = gym_env.reset(seed=7)
+    _same(obs, sim.get_obs(), "reset obs")
+    for t in range(25):
+        action = env.embodiment.to_robot_action(torch.rand(1, 11, generator=gen) * 2 - 1)
+        obs, reward, _, _, info = gym_env.step(action)
+        fresh_info = sim.get_info()
+        fresh_obs = sim.get_obs(fresh_info)
+        _same(obs, fresh_obs, f"step {t} obs")
+        _same({k: info[k] for k in fresh_info}, fresh_info, f"step {t} info")
+        assert torch.equal(reward, sim.get_reward(fresh_obs, action, fresh_info)), t
+        # And against ManiSkill's own reads (nothing of ours in between): not a stale pose.
+        direct = vectorize_pose(sim.agent.base_link.pose.inv() * sim.agent.tcp.pose)
+        assert torch.equal(obs["extra"]["tcp_pose_wrt_base"], direct), t
+    before = sim.ee_rest_world_pos()
+    qpos = sim.agent.robot.get_qpos().clone()
+    qpos[:, 0] += 0.3  # the base's virtual x joint: the robot moves 0.3 m along world x
+    sim.agent.robot.set_qpos(qpos)
+    torch.testing.assert_close(sim.ee_rest_world_pos() - before, torch.tensor([[0.3, 0.0, 0.0]]))
 
 
 @pytest.mark.render
