@@ -1,12 +1,17 @@
-"""MiniHAB benchmark: demonstrator success per skill (state mode) and demo throughput (RGB).
+"""MiniHAB benchmark: demonstrator success per skill (state mode), demo throughput (RGB) and
+the cost of a state-mode step.
 
     python scripts/bench/minihab.py                              # 100 episodes per skill, 1 and 2 workers
     python scripts/bench/minihab.py episodes=20 demo_episodes_per_skill=1 workers=[1]
+    python scripts/bench/minihab.py 'parts=[step]'               # a step: poses read once vs every read
 
 (1) Each skill's demonstrator runs ``episodes`` held-out episodes (seeds from
 ``mopa_rl.splits.eval_seeds(eval_run, episodes)``). (2) ``scripts/make_demos.py``'s generator writes
 ``demo_episodes_per_skill`` successful RGB episodes of every skill of the suite with each worker
-count; throughput is successful episodes per minute of wall time, env start-up included. Prints
+count; throughput is successful episodes per minute of wall time, env start-up included. (3) A
+raw gymnasium step of each skill in state mode (seeded small random actions, ``step_count`` steps
+from a seeded reset), with each pose read once per step (``MiniHABEnv.read_once``, the default)
+against read afresh on every use, alternated ``step_repeats`` times in one process. Prints
 markdown tables and writes them (plus JSON) to ``out``.
 """
 
@@ -37,7 +42,11 @@ class BenchMiniHABConfig:
     robot_mesh_keep: list[Any] = field(default_factory=lambda: [None])
     """(2): robot mesh settings to time (null: original meshes; 0.25: decimated)."""
     parts: list[str] = field(default_factory=lambda: ["success", "throughput"])
-    """Which measurements to run: success, throughput."""
+    """Which measurements to run: success, throughput, step."""
+    step_count: int = 150
+    """(3): steps per timing."""
+    step_repeats: int = 5
+    """(3): alternating timings per setting (the median is reported)."""
     out: str = "bench_out/minihab"
 
 
@@ -121,12 +130,62 @@ def _throughput_table(cfg: BenchMiniHABConfig, out: Path) -> tuple[str, list[dic
     return "\n".join(lines), rows
 
 
+def _step_us(env: Any, robot_actions: Any, steps: int) -> float:
+    env.reset(seed=1)
+    t0 = time.perf_counter()
+    for a in robot_actions[:steps]:
+        env.step(a)
+    return 1e6 * (time.perf_counter() - t0) / steps
+
+
+def _step_table(cfg: BenchMiniHABConfig) -> tuple[str, list[dict[str, Any]]]:
+    import statistics
+
+    import torch
+
+    from mopa_rl.envs import make_env
+    from mopa_rl.envs.minihab import suite_skills
+
+    rows = []
+    for skill in suite_skills(cfg.suite):
+        env = make_env(skill, obs_mode="state", max_episode_steps=cfg.step_count + 1)
+        gen = torch.Generator().manual_seed(0)
+        actions = 0.2 * (torch.rand(cfg.step_count, *env.action_spec.shape, generator=gen) * 2 - 1)
+        robot_actions = env.embodiment.to_robot_action(actions)
+        gym_env, sim = env.gym_env, env.gym_env.unwrapped
+        times: dict[bool, list[float]] = {True: [], False: []}
+        try:
+            _step_us(gym_env, robot_actions, 10)  # warm-up
+            for _ in range(cfg.step_repeats):
+                for once in (True, False):
+                    sim.read_once = once
+                    times[once].append(_step_us(gym_env, robot_actions, cfg.step_count))
+        finally:
+            sim.read_once = True
+            env.close()
+        once, every = statistics.median(times[True]), statistics.median(times[False])
+        rows.append({"env_id": skill, "read_once_us": once, "every_read_us": every})
+        print(f"[bench_minihab] {skill}: {once:.0f} vs {every:.0f} us a step", flush=True)
+    lines = [
+        "| skill | poses read once (us / step) | read on every use (us / step) | speed-up |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['env_id']} | {r['read_once_us']:.0f} | {r['every_read_us']:.0f} | "
+        f"{r['every_read_us'] / r['read_once_us']:.2f}x |"
+        for r in rows
+    ]
+    return "\n".join(lines), rows
+
+
 @hydra.main(version_base="1.3", config_path="../../configs", config_name="bench_minihab")
 def main(cfg: Any) -> None:
     bench: BenchMiniHABConfig = OmegaConf.to_object(cfg)
-    unknown = set(bench.parts) - {"success", "throughput"}
+    unknown = set(bench.parts) - {"success", "throughput", "step"}
     if unknown:
-        raise ValueError(f"parts may contain 'success' and 'throughput', got {sorted(unknown)}")
+        raise ValueError(
+            f"parts may contain 'success', 'throughput' and 'step', got {sorted(unknown)}"
+        )
     out = Path(bench.out)
     out.mkdir(parents=True, exist_ok=True)
     report: dict[str, Any] = {}
@@ -139,6 +198,9 @@ def main(cfg: Any) -> None:
     if "throughput" in bench.parts:
         table, report["throughput"] = _throughput_table(bench, out)
         text.append(f"Demo throughput, RGB (2 x 128x128 cameras), CPU:\n\n{table}")
+    if "step" in bench.parts:
+        table, report["step"] = _step_table(bench)
+        text.append(f"A raw state-mode step ({bench.step_count} steps, one thread):\n\n{table}")
     markdown = "\n\n".join(text)
     print(markdown)
     (out / "bench_minihab.md").write_text(markdown + "\n")

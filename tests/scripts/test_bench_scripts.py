@@ -108,10 +108,19 @@ def test_bench_minihab_success_and_throughput_smoke(tmp_path: Path) -> None:
         "episodes=1",
         "demo_episodes_per_skill=1",
         "workers=[1]",
+        "parts=[success,throughput,step]",
+        "step_count=5",
+        "step_repeats=1",
         f"out={out}",
     )
     report = json.loads((out / "bench_minihab.json").read_text())
     assert len(report["success"]) == 2 and len(report["throughput"]) == 1
+    assert [r["env_id"] for r in report["step"]] == [
+        "MiniHAB-OpenDrawer-v0",
+        "MiniHAB-CloseDrawer-v0",
+    ]
+    assert all(r["read_once_us"] > 0 and r["every_read_us"] > 0 for r in report["step"])
+    assert "poses read once" in stdout
     assert report["throughput"][0]["workers"] == 1 and report["throughput"][0]["per_minute"] > 0
     assert "Demonstrator success" in stdout and (out / "bench_minihab.md").is_file()
 
@@ -122,7 +131,10 @@ def test_bench_minihab_names_unknown_parts(tmp_path: Path) -> None:
          f"out={tmp_path}"],
         capture_output=True, text=True, timeout=300, cwd=ROOT,
     )  # fmt: skip
-    assert proc.returncode != 0 and "parts may contain 'success' and 'throughput'" in proc.stderr
+    assert (
+        proc.returncode != 0
+        and "parts may contain 'success', 'throughput' and 'step'" in proc.stderr
+    )
 
 
 @pytest.mark.sim
