@@ -6,6 +6,7 @@ share of collection time spent in policy inference.
     python scripts/bench/online.py suite=MiniHAB-SetTable workers=[2,7] frames=1400   # all skills
     python scripts/bench/online.py suite=MiniHAB-SetTable workers=[2,7] obs_mode=state beta=1
     python scripts/bench/online.py workers=[] eval_episodes=4 n_exec=[1,2,4]   # cameras on demand
+    python scripts/bench/online.py workers=[] eval_episodes=4 free_policy=true # ... and with no model call
 
 (1) ``MultiSyncCollector`` (``mopa_rl.online.make_collector``) with the mixture policy at beta=0
 (the learner acts every step: 2 of 4 actions, then replan), each worker one CPU simulation of
@@ -16,7 +17,8 @@ skill. (2) Single skill only: the same policy in an in-process ``Collector``, wi
 forward timed: inference share = time inside the policy / wall time. (3) ``eval_episodes > 0``:
 the evaluation loop (``mopa_rl.eval.runner.run_episodes``, one process, held-out seeds) with the
 cameras rendered every step against rendered on demand (only the observations the executor
-replans from), for each ``n_exec``: frames/s and the ratio, the same episodes either way.
+replans from), for each ``n_exec``: frames/s and the ratio, the same episodes either way; with
+``free_policy`` also both with MoPA's chunks replaced by a recorded one (what the env side allows).
 Prints markdown tables and writes them (plus JSON) to ``out``.
 """
 
@@ -56,6 +58,9 @@ class BenchOnlineConfig:
     """(3): actions executed per chunk."""
     robot_mesh_keep: float | None = None
     """(3): also time cameras on demand with the robot rendered from decimated meshes."""
+    free_policy: bool = False
+    """(3): also time both with MoPA's inference replaced by a recorded chunk (the same executor,
+    env and cameras; no model call): the speed-up that rendering on demand alone allows."""
     out: str = "bench_out/online"
 
 
@@ -189,6 +194,8 @@ def _eval_loop(cfg: BenchOnlineConfig) -> list[dict[str, Any]]:
                 )
                 fps[lazy] = sum(r.steps for r in res) / (time.perf_counter() - t0)
             row = {"n_exec": n_exec, "every_step": fps[False], "on_demand": fps[True]}
+            if cfg.free_policy:
+                row |= _free_policy_fps(policy, specs, cfg.max_steps, n_exec)
             if cfg.robot_mesh_keep is not None:
                 lod = {"robot_mesh_keep": cfg.robot_mesh_keep}
                 run_episodes(specs[:1], policy, max_steps=5, env_kwargs=lod)  # its warm-up
@@ -204,6 +211,34 @@ def _eval_loop(cfg: BenchOnlineConfig) -> list[dict[str, Any]]:
                 flush=True,
             )
     return rows
+
+
+def _free_policy_fps(policy: Any, specs: list, max_steps: int, n_exec: int) -> dict[str, float]:
+    """Frames/s of the evaluation loop, cameras every step and on demand, with ``policy``'s
+    chunks replaced by one recorded chunk (a replan then costs no model call)."""
+    from mopa_rl.eval.runner import run_episodes
+
+    recorded: list[Any] = []
+
+    def replay(td: Any, generator: Any = None) -> Any:
+        if not recorded:  # the first chunk is MoPA's own
+            recorded.append(type(policy).sample_chunk(policy, td, generator))
+        return recorded[0].expand(td.batch_size[0], *recorded[0].shape[1:]).clone()
+
+    policy.sample_chunk = replay
+    try:
+        out = {}
+        for lazy in (False, True):
+            t0 = time.perf_counter()
+            res = run_episodes(
+                specs, policy, max_steps=max_steps, n_exec=n_exec, render_on_demand=lazy
+            )
+            out["on_demand_free" if lazy else "every_step_free"] = sum(r.steps for r in res) / (
+                time.perf_counter() - t0
+            )
+    finally:
+        del policy.sample_chunk
+    return out
 
 
 @hydra.main(version_base="1.3", config_path="../../configs", config_name="bench_online")
@@ -256,8 +291,15 @@ def _eval_report(bench: BenchOnlineConfig, out: Path) -> None:
             " on demand + robot meshes decimated (frames/s) | speed-up |"
             if bench.robot_mesh_keep
             else ""
+        )
+        + (
+            " no model call: every step / on demand (frames/s) | speed-up |"
+            if bench.free_policy
+            else ""
         ),
-        "|---|---|---|---|" + ("---|---|" if bench.robot_mesh_keep else ""),
+        "|---|---|---|---|"
+        + ("---|---|" if bench.robot_mesh_keep else "")
+        + ("---|---|" if bench.free_policy else ""),
     ]
     for r in rows:
         line = (
@@ -266,6 +308,9 @@ def _eval_report(bench: BenchOnlineConfig, out: Path) -> None:
         )
         if "on_demand_lod" in r:
             line += f" {r['on_demand_lod']:.1f} | {r['on_demand_lod'] / r['every_step']:.2f}x |"
+        if "on_demand_free" in r:
+            ratio = r["on_demand_free"] / r["every_step_free"]
+            line += f" {r['every_step_free']:.1f} / {r['on_demand_free']:.1f} | {ratio:.2f}x |"
         lines.append(line)
     text = "\n".join(lines)
     print(text)

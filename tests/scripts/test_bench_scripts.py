@@ -80,12 +80,14 @@ def test_bench_online_evaluation_loop_smoke(tmp_path: Path) -> None:
         "max_steps=4",
         "n_exec=[2]",
         "robot_mesh_keep=0.25",
+        "free_policy=true",
         f"out={out}",
     )
     (row,) = json.loads((out / "bench_eval.json").read_text())
     assert row["n_exec"] == 2 and row["every_step"] > 0 and row["on_demand"] > 0
-    assert row["on_demand_lod"] > 0
-    assert "decimated" in (out / "bench_eval.md").read_text()
+    assert row["on_demand_lod"] > 0 and row["every_step_free"] > 0 and row["on_demand_free"] > 0
+    text = (out / "bench_eval.md").read_text()
+    assert "decimated" in text and "no model call" in text
 
 
 @pytest.mark.sim
