@@ -18,14 +18,17 @@ forward timed: inference share = time inside the policy / wall time. (3) ``eval_
 the evaluation loop (``mopa_rl.eval.runner.run_episodes``, one process, held-out seeds) with the
 cameras rendered every step against rendered on demand (only the observations the executor
 replans from), for each ``n_exec``: frames/s and the ratio, the same episodes either way; with
-``free_policy`` also both with MoPA's chunks replaced by a recorded one (what the env side allows).
+``free_policy`` also both with MoPA's chunks replayed from a recorded run (the same episodes with
+no model call: what the env side allows); ``eval_repeats`` alternating timings, medians.
 Prints markdown tables and writes them (plus JSON) to ``out``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,8 +62,10 @@ class BenchOnlineConfig:
     robot_mesh_keep: float | None = None
     """(3): also time cameras on demand with the robot rendered from decimated meshes."""
     free_policy: bool = False
-    """(3): also time both with MoPA's inference replaced by a recorded chunk (the same executor,
-    env and cameras; no model call): the speed-up that rendering on demand alone allows."""
+    """(3): also time both with MoPA's chunks replayed from a recorded run (the same episodes,
+    executor, env and cameras; no model call): the speed-up rendering on demand alone allows."""
+    eval_repeats: int = 1
+    """(3): alternating timings of each setting (the median is reported)."""
     out: str = "bench_out/online"
 
 
@@ -174,7 +179,10 @@ def _in_process(cfg: BenchOnlineConfig) -> dict[str, Any]:
 
 
 def _eval_loop(cfg: BenchOnlineConfig) -> list[dict[str, Any]]:
-    """(3): frames/s of the evaluation loop, cameras every step vs on demand, per n_exec."""
+    """(3): frames/s of the evaluation loop, cameras every step vs on demand, per n_exec (the
+    median of ``eval_repeats`` alternating timings of each setting)."""
+    import statistics
+
     import torch
 
     from mopa_rl.eval.runner import EpisodeSpec, run_episodes
@@ -183,62 +191,90 @@ def _eval_loop(cfg: BenchOnlineConfig) -> list[dict[str, Any]]:
     policy = _policy(cfg).actor  # the executor's policy; run_episodes wraps it again
     specs = [EpisodeSpec(cfg.skill, 0, s) for s in eval_seeds(0, cfg.eval_episodes)]
     run_episodes(specs[:1], policy, max_steps=5)  # warm-up: shader compilation, first calls
+    lod = {"robot_mesh_keep": cfg.robot_mesh_keep} if cfg.robot_mesh_keep is not None else None
+    if lod:
+        run_episodes(specs[:1], policy, max_steps=5, env_kwargs=lod)  # its warm-up
+
+    def fps(lazy: bool, env_kwargs: Any = None) -> float:
+        t0 = time.perf_counter()
+        res = run_episodes(
+            specs,
+            policy,
+            max_steps=cfg.max_steps,
+            n_exec=n_exec,
+            render_on_demand=lazy,
+            env_kwargs=env_kwargs,
+        )
+        return sum(r.steps for r in res) / (time.perf_counter() - t0)
+
     rows = []
     with torch.no_grad():
         for n_exec in cfg.n_exec:
-            fps = {}
-            for lazy in (False, True):
-                t0 = time.perf_counter()
-                res = run_episodes(
-                    specs, policy, max_steps=cfg.max_steps, n_exec=n_exec, render_on_demand=lazy
-                )
-                fps[lazy] = sum(r.steps for r in res) / (time.perf_counter() - t0)
-            row = {"n_exec": n_exec, "every_step": fps[False], "on_demand": fps[True]}
-            if cfg.free_policy:
-                row |= _free_policy_fps(policy, specs, cfg.max_steps, n_exec)
-            if cfg.robot_mesh_keep is not None:
-                lod = {"robot_mesh_keep": cfg.robot_mesh_keep}
-                run_episodes(specs[:1], policy, max_steps=5, env_kwargs=lod)  # its warm-up
-                t0 = time.perf_counter()
-                res = run_episodes(
-                    specs, policy, max_steps=cfg.max_steps, n_exec=n_exec, env_kwargs=lod
-                )
-                row["on_demand_lod"] = sum(r.steps for r in res) / (time.perf_counter() - t0)
+            replay = _ChunkReplay(policy) if cfg.free_policy else None
+            if replay is not None:
+                with replay.recording():  # MoPA's own chunks, in call order
+                    fps(True)
+            timings: dict[str, list[float]] = {}
+            for _ in range(cfg.eval_repeats):
+                timings.setdefault("every_step", []).append(fps(False))
+                timings.setdefault("on_demand", []).append(fps(True))
+                if lod:
+                    timings.setdefault("on_demand_lod", []).append(fps(True, lod))
+                if replay is not None:
+                    with replay.replaying():
+                        timings.setdefault("every_step_free", []).append(fps(False))
+                    with replay.replaying():
+                        timings.setdefault("on_demand_free", []).append(fps(True))
+            row = {"n_exec": n_exec} | {k: statistics.median(v) for k, v in timings.items()}
             rows.append(row)
             print(
-                f"[bench_online] eval n_exec={n_exec}: every step {fps[False]:.1f}, on demand "
-                f"{fps[True]:.1f} frames/s ({fps[True] / fps[False]:.2f}x)",
+                f"[bench_online] eval n_exec={n_exec}: every step {row['every_step']:.1f}, "
+                f"on demand {row['on_demand']:.1f} frames/s "
+                f"({row['on_demand'] / row['every_step']:.2f}x)",
                 flush=True,
             )
     return rows
 
 
-def _free_policy_fps(policy: Any, specs: list, max_steps: int, n_exec: int) -> dict[str, float]:
-    """Frames/s of the evaluation loop, cameras every step and on demand, with ``policy``'s
-    chunks replaced by one recorded chunk (a replan then costs no model call)."""
-    from mopa_rl.eval.runner import run_episodes
+class _ChunkReplay:
+    """Records the chunks ``policy`` samples, then hands them back in the same order instead of
+    calling the model: the same episodes (CPU simulation is deterministic), no inference."""
 
-    recorded: list[Any] = []
+    def __init__(self, policy: Any) -> None:
+        self.policy, self.chunks, self._next = policy, [], 0
 
-    def replay(td: Any, generator: Any = None) -> Any:
-        if not recorded:  # the first chunk is MoPA's own
-            recorded.append(type(policy).sample_chunk(policy, td, generator))
-        return recorded[0].expand(td.batch_size[0], *recorded[0].shape[1:]).clone()
+    @contextlib.contextmanager
+    def recording(self) -> Iterator[None]:
+        sample = type(self.policy).sample_chunk
 
-    policy.sample_chunk = replay
-    try:
-        out = {}
-        for lazy in (False, True):
-            t0 = time.perf_counter()
-            res = run_episodes(
-                specs, policy, max_steps=max_steps, n_exec=n_exec, render_on_demand=lazy
-            )
-            out["on_demand_free" if lazy else "every_step_free"] = sum(r.steps for r in res) / (
-                time.perf_counter() - t0
-            )
-    finally:
-        del policy.sample_chunk
-    return out
+        def record(td: Any, generator: Any = None) -> Any:
+            chunk = sample(self.policy, td, generator)
+            self.chunks.append(chunk.clone())
+            return chunk
+
+        with self._patched(record):
+            yield
+
+    @contextlib.contextmanager
+    def replaying(self) -> Iterator[None]:
+        self._next = 0
+
+        def replay(td: Any, generator: Any = None) -> Any:
+            if self._next >= len(self.chunks):
+                raise RuntimeError("the replayed run asked for more chunks than were recorded")
+            self._next += 1
+            return self.chunks[self._next - 1].clone()
+
+        with self._patched(replay):
+            yield
+
+    @contextlib.contextmanager
+    def _patched(self, fn: Any) -> Iterator[None]:
+        self.policy.sample_chunk = fn
+        try:
+            yield
+        finally:
+            del self.policy.sample_chunk
 
 
 @hydra.main(version_base="1.3", config_path="../../configs", config_name="bench_online")
