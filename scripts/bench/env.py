@@ -15,7 +15,8 @@ simulator's noise, in microseconds per step:
       a recorded output, truncating every ``free_episode`` steps): our code + TorchRL's loop;
   (e) TorchRL's floor: ``rollout`` of an env with the same specs whose ``_step``/``_reset`` return
       a shallow copy of a recorded output: what any TorchRL env with these keys pays per step;
-      also without the language instruction, the ``info`` entries or both (what each costs).
+      also without the language instruction, the ``info`` entries or both (what each costs), and
+      with only the state, reward and done flags (the least any env carries).
 
 The time (b) spends in Python's garbage collector is reported beside them: ``env.freeze_gc=true``
 keeps the ~500k objects alive after the env is built out of its scans (off by default). Prints a markdown table and writes it (plus JSON) to ``out``.
@@ -196,6 +197,8 @@ FLOOR_VARIANTS: dict[str, tuple[str, ...]] = {
     "no instruction": ("language_instruction",),
     "no info": ("info",),
     "neither": ("language_instruction", "info"),
+    # Only what any env returns (state, reward, done flags): TorchRL's loop at its smallest.
+    "state, reward, done": ("language_instruction", "info", "episode_seed", "success", "fail"),
 }
 
 

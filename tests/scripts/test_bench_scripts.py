@@ -63,6 +63,7 @@ def test_bench_env_smoke(tmp_path: Path) -> None:
         "no instruction",
         "no info",
         "neither",
+        "state, reward, done",
     }
     assert "TorchRL floor" in (out / "bench_env.md").read_text()
     assert (out / "bench_env.md").is_file()
