@@ -350,8 +350,9 @@ class MiniHABEnv(BaseEnv):
 
         They read the same poses several times (the gripper's in the checks, the observation and
         the reward), and each read is a few dozen tiny torch ops of ManiSkill's batched pose
-        maths: about 40% of a state-mode step. Outside a step or reset (a demonstrator, a test,
-        code that moves things between steps) every call computes afresh.
+        maths; the three together are about half of a state-mode step (reading once: 1.1-1.4x a
+        step, docs/results.md). Outside a step or reset (a demonstrator, a test, code that moves
+        things between steps) every call computes afresh.
         """
         memo = self._state_memo
         if memo is None or not self.read_once:
