@@ -4,6 +4,7 @@ defaults:
   - _self_
 
 suite: MiniHAB-SetTable
+split: val
 runs: 3
 episodes: 100
 workers: 2

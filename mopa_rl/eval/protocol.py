@@ -2,8 +2,9 @@
 
 ``evaluate_suite`` runs a checkpoint (or the privileged demonstrators) in worker processes and
 writes the report; ``evaluate_module`` evaluates a policy object in this process (periodic
-evaluation during training). Seeds come from :func:`mopa_rl.splits.eval_seeds` and are recorded per episode in
-``episodes.jsonl``.
+evaluation during training). Seeds come from :func:`mopa_rl.splits.eval_seeds` of one split
+(``"val"``, the default, to choose recipes, iterations and checkpoints; ``"test"`` for reported
+rows), are recorded per episode in ``episodes.jsonl``, and the split in the report's protocol.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from mopa_rl.serving import ServerOptions
-from mopa_rl.splits import eval_seeds
+from mopa_rl.splits import check_eval_split, eval_seeds
 
 from .report import EpisodeResult, SuiteReport, summarize, write_report
 from .runner import EpisodeSpec, PolicySpec, run_episodes, run_episodes_parallel
@@ -41,16 +42,17 @@ def suite_skills(suite: str | Sequence[str]) -> list[str]:
 
 
 def episode_plan(
-    skills: Sequence[str], runs: int, episodes: int, videos: int = 0
+    skills: Sequence[str], runs: int, episodes: int, videos: int = 0, split: str = "val"
 ) -> list[EpisodeSpec]:
-    """Every (skill, run, seed); the first ``videos`` episodes of each skill's first run are filmed."""
+    """Every (skill, run, seed) of ``split``; the first ``videos`` episodes of each skill's first
+    run are filmed."""
     if runs < 1 or episodes < 1:
         raise ValueError(f"runs and episodes must be >= 1, got runs={runs}, episodes={episodes}")
     return [
         EpisodeSpec(skill, run, seed, video=run == 0 and i < videos)
         for skill in skills
         for run in range(runs)
-        for i, seed in enumerate(eval_seeds(run, episodes))
+        for i, seed in enumerate(eval_seeds(run, episodes, split))
     ]
 
 
@@ -137,17 +139,19 @@ def evaluate_suite(
     extra: dict[str, Any] | None = None,
     env_kwargs: dict[str, Any] | None = None,
     server: ServerOptions | None = None,
+    split: str = "val",
 ) -> tuple[SuiteReport, dict[str, Path]]:
     """Evaluate ``policy`` on every skill of ``suite`` and write the report into ``out_dir``
     (``env_kwargs``: more :func:`mopa_rl.envs.make_env` arguments, recorded in the protocol;
-    ``server``: one batched policy copy for all workers, see :func:`run_episodes_parallel`).
+    ``server``: one batched policy copy for all workers, see :func:`run_episodes_parallel`;
+    ``split``: ``"val"`` to choose with, ``"test"`` for a reported row).
 
     ``policy`` may be a mapping ``{suite or skill: PolicySpec}`` (one policy per skill group,
     :func:`route_skills`): each skill is run by its group's policy on the same seeds, and the
     report is one row over the whole suite, as if one policy had acted; the protocol records
     each group's settings under its key."""
     skills = suite_skills(suite)
-    plan = episode_plan(skills, runs, episodes, videos)
+    plan = episode_plan(skills, runs, episodes, videos, split)
     out = Path(out_dir)
     common = dict(
         workers=workers,
@@ -176,6 +180,7 @@ def evaluate_suite(
         max_steps=max_steps,
         env_kwargs=env_kwargs,
         server=server,
+        split=split,
     )
     paths = write_report(out, [report], results, {"protocol": protocol, **dict(extra or {})})
     return report, paths
@@ -189,17 +194,19 @@ def suite_protocol(
     max_steps: int,
     env_kwargs: Mapping[str, Any] | None = None,
     server: ServerOptions | None = None,
+    split: str = "val",
 ) -> dict[str, Any]:
     """What a report of :func:`evaluate_suite` records as its ``"protocol"``: the episode plan,
-    the seeds, the policy's settings, the env options and (when a checkpoint was served) the
-    inference server's."""
+    the split and its seeds, the policy's settings, the env options and (when a checkpoint was
+    served) the inference server's."""
     specs = [policy] if isinstance(policy, PolicySpec) else list(policy.values())
     served = any(spec.kind == "checkpoint" for spec in specs)
     return {
         "runs": runs,
         "episodes": episodes,
         "max_steps": max_steps,
-        "seeds": "mopa_rl.splits.eval_seeds",
+        "split": check_eval_split(split),
+        "seeds": f"mopa_rl.splits.eval_seeds(run, {episodes}, {split!r})",
         "policy": policy_settings(policy),
         **({"env_kwargs": dict(env_kwargs)} if env_kwargs else {}),
         **({"inference_server": asdict(server)} if server and served else {}),
@@ -221,16 +228,25 @@ def evaluate_module(
     max_steps: int = 200,
     out_dir: str | Path,
     name: str = "policy",
+    split: str = "val",
 ) -> SuiteReport:
-    """Evaluate a policy object in this process (no worker processes, no checkpoint needed)."""
+    """Evaluate a policy object in this process (no worker processes, no checkpoint needed;
+    training's periodic evaluation, on the validation split)."""
     skills = suite_skills(suite)
-    plan = episode_plan(skills, runs, episodes)
+    plan = episode_plan(skills, runs, episodes, split=split)
     results = run_episodes(plan, policy, max_steps=max_steps)
     report = summarize(name, results, skills)
     write_report(
         out_dir,
         [report],
         results,
-        {"protocol": {"runs": runs, "episodes": episodes, "max_steps": max_steps}},
+        {
+            "protocol": {
+                "runs": runs,
+                "episodes": episodes,
+                "max_steps": max_steps,
+                "split": check_eval_split(split),
+            }
+        },
     )
     return report

@@ -12,7 +12,7 @@ from mopa_rl.splits import eval_seeds, split_of
 def test_plan_uses_disjoint_held_out_seeds_per_run() -> None:
     plan = episode_plan(["A-v0", "B-v0"], runs=3, episodes=4, videos=2)
     assert len(plan) == 2 * 3 * 4
-    assert all(split_of(e.seed) == "eval" for e in plan)
+    assert all(split_of(e.seed) == "val" for e in plan)
     runs = {r: {e.seed for e in plan if e.run == r and e.skill == "A-v0"} for r in range(3)}
     assert all(len(s) == 4 for s in runs.values())
     assert runs[0].isdisjoint(runs[1]) and runs[1].isdisjoint(runs[2])
@@ -21,6 +21,16 @@ def test_plan_uses_disjoint_held_out_seeds_per_run() -> None:
         e.seed for e in plan if e.skill == "B-v0"
     ]
     assert [e.video for e in plan if e.skill == "A-v0"][:5] == [True, True, False, False, False]
+
+
+def test_plan_on_the_test_split_uses_test_seeds_only() -> None:
+    test = episode_plan(["A-v0"], runs=3, episodes=4, split="test")
+    val = episode_plan(["A-v0"], runs=3, episodes=4)
+    assert {split_of(e.seed) for e in test} == {"test"}
+    assert {e.seed for e in test}.isdisjoint(e.seed for e in val)
+    assert [e.seed for e in test if e.run == 1] == eval_seeds(1, 4, "test")
+    with pytest.raises(ValueError, match="evaluation split must be one of"):
+        episode_plan(["A-v0"], 1, 1, split="online")
 
 
 def test_plan_is_reproducible_and_checked() -> None:
@@ -84,7 +94,8 @@ def test_suite_protocol_records_env_options_and_a_served_checkpoints_server(tmp_
     served = suite_protocol(ckpt, **plan, env_kwargs={"robot_mesh_keep": 0.25}, server=server)
     assert served == {
         **plan,
-        "seeds": "mopa_rl.splits.eval_seeds",
+        "split": "val",
+        "seeds": "mopa_rl.splits.eval_seeds(run, 5, 'val')",
         "policy": policy_settings(ckpt),
         "env_kwargs": {"robot_mesh_keep": 0.25},
         "inference_server": {

@@ -39,24 +39,36 @@ def test_importing_mopa_rl_envs_registers_the_minihab_ids() -> None:
     assert set(SUITES["MiniHAB-SetTable"]) <= set(list_env_ids()["minihab"])
 
 
-def test_demo_eval_and_online_seeds_are_disjoint_and_checked() -> None:
+def test_demo_val_test_and_online_seeds_are_disjoint_and_checked() -> None:
     demo = set(splits.demo_seeds(0, 5000))
-    evals = [set(splits.eval_seeds(run, 100)) for run in range(3)]
     online = set(splits.online_seeds(0, 5000))
-    for a in evals:
+    evals = {
+        split: [set(splits.eval_seeds(run, 100, split)) for run in range(3)]
+        for split in ("val", "test")
+    }
+    blocks = [block for runs in evals.values() for block in runs]
+    for a in blocks:
         assert not a & demo and not a & online
-    assert not evals[0] & evals[1] and not evals[1] & evals[2]
+    # Every evaluation block (3 runs x 2 splits) is disjoint from every other.
+    assert all(not a & b for a, b in itertools.combinations(blocks, 2))
     assert not demo & online
     ranges = list(splits.SPLITS.values())
     assert all(a.stop <= b.start for a, b in itertools.pairwise(ranges))
-    assert ranges[-1].stop == 2**31
-    assert {splits.split_of(s) for s in (0, 1_000_000_000, 1_100_000_000)} == {
+    assert ranges[0].start == 0 and ranges[-1].stop == 2**31
+    assert [splits.split_of(s) for s in (0, 900_000_000, 1_000_000_000, 1_100_000_000)] == [
         "demo",
-        "eval",
+        "test",
+        "val",
         "online",
-    }
+    ]
     with pytest.raises(ValueError, match="demo seeds must lie in"):
-        splits.demo_seeds(999_999_990, 20)  # would run into the eval range
+        splits.demo_seeds(899_999_990, 20)  # would run into the test range
     with pytest.raises(ValueError, match="at most"):
         splits.eval_seeds(0, splits.EVAL_BLOCK + 1)
+    # val is the range every recipe so far was tuned on (it was called "eval"); it is the default.
     assert splits.eval_seeds(1, 2) == [1_000_100_000, 1_000_100_001]
+    assert splits.eval_seeds(1, 2, "val") == splits.eval_seeds(1, 2)
+    assert splits.eval_seeds(0, 2, "test") == [900_000_000, 900_000_001]
+    for bad in ("eval", "demo", "online"):
+        with pytest.raises(ValueError, match=r"evaluation split must be one of \['val', 'test'\]"):
+            splits.eval_seeds(0, 1, bad)
