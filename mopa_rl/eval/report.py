@@ -2,15 +2,15 @@
 
 Protocol (paper, Experiments): for each skill, ``R`` runs of ``E`` held-out episodes; a skill's score
 is the mean success rate over runs and its spread the standard deviation over runs (population
-std, ``ddof=0``, as numpy computes by default); the suite score is the macro-average of the skill
-means. Success rates are reported in percent.
+std, ``ddof=0``, as numpy computes by default; None with a single run, where it is undefined);
+the suite score is the macro-average of the skill means. Every rate also carries its 95% Wilson
+interval over all its episodes (:mod:`.intervals`). Success rates are reported in percent.
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import math
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -18,8 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from .breakdown import skill_breakdown
+from .intervals import macro_interval, spread, wilson_interval
 
 __all__ = [
+    "TABLE_LEGEND",
     "EpisodeResult",
     "SkillScore",
     "SuiteReport",
@@ -27,6 +29,8 @@ __all__ = [
     "markdown_table",
     "plot_breakdown",
     "plot_success",
+    "rate_cell",
+    "read_episodes",
     "summarize",
     "write_report",
 ]
@@ -45,52 +49,101 @@ class EpisodeResult:
     video: str | None = None
     checks: dict[str, dict[str, Any]] = field(default_factory=dict)
     values: dict[str, dict[str, float]] = field(default_factory=dict)
+    #: the training seed of the policy that acted (an evaluation of a seed set), else None
+    train_seed: int | None = None
 
 
 @dataclass(frozen=True)
 class SkillScore:
     """A skill's success over runs, in percent, and its mean episode return over all episodes
-    (MS-HAB's dense reward: it separates policies on a CPU budget where success is still 0)."""
+    (MS-HAB's dense reward: it separates policies on a CPU budget where success is still 0).
+    ``std``: over runs, None with one run; ``ci95``: the Wilson interval over all ``episodes``."""
 
     skill: str
     mean: float
-    std: float
+    std: float | None
     runs: tuple[float, ...]
     episodes: int
     mean_return: float = 0.0
     #: :func:`~.breakdown.skill_breakdown` of the skill's episodes (rates of each check).
     breakdown: dict[str, Any] = field(default_factory=dict)
+    successes: int = 0
+    ci95: tuple[float, float] = (0.0, 100.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "mean": self.mean,
+            "std": self.std,
+            "runs": list(self.runs),
+            "episodes": self.episodes,
+            "successes": self.successes,
+            "ci95": list(self.ci95),
+            "mean_return": self.mean_return,
+            "breakdown": self.breakdown,
+        }
+
+    @classmethod
+    def from_dict(cls, skill: str, d: Mapping[str, Any]) -> SkillScore:
+        """The inverse of :meth:`to_dict`; reports written before the intervals existed get
+        theirs from their runs (equal episodes per run)."""
+        runs = tuple(float(v) for v in d["runs"])
+        n = int(d["episodes"])
+        k = d.get("successes")
+        if k is None:  # an older report: the count from the per-run rates
+            k = round(sum(runs) / 100.0 * n / max(len(runs), 1))
+        ci = d.get("ci95") or wilson_interval(int(k), n)
+        std = d.get("std")
+        return cls(
+            skill,
+            float(d["mean"]),
+            None if std is None or len(runs) < 2 else float(std),
+            runs,
+            n,
+            float(d.get("mean_return", 0.0)),
+            dict(d.get("breakdown", {})),
+            int(k),
+            (float(ci[0]), float(ci[1])),
+        )
 
 
 @dataclass(frozen=True)
 class SuiteReport:
-    """Per-skill scores and the suite's macro-average (percent)."""
+    """Per-skill scores and the suite's macro-average (percent) with its 95% interval
+    (:func:`~.intervals.macro_interval`); ``std``: the macro's spread over training seeds (a
+    seed set's aggregate row, :mod:`.seeds`), else None."""
 
     name: str
     skills: tuple[SkillScore, ...]
     mean: float
+    ci95: tuple[float, float] = (0.0, 100.0)
+    std: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "name": self.name,
             "mean": self.mean,
-            "skills": {
-                s.skill: {
-                    "mean": s.mean,
-                    "std": s.std,
-                    "runs": list(s.runs),
-                    "episodes": s.episodes,
-                    "mean_return": s.mean_return,
-                    "breakdown": s.breakdown,
-                }
-                for s in self.skills
-            },
+            "std": self.std,
+            "ci95": list(self.ci95),
+            "skills": {s.skill: s.to_dict() for s in self.skills},
         }
 
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> SuiteReport:
+        """A report from its :meth:`to_dict` (a ``results.json`` or one of its ``rows``)."""
+        skills = tuple(SkillScore.from_dict(k, v) for k, v in d["skills"].items())
+        ci = d.get("ci95") or macro_interval([(s.successes, s.episodes) for s in skills])
+        std = d.get("std")
+        return cls(
+            str(d["name"]),
+            skills,
+            float(d["mean"]),
+            (float(ci[0]), float(ci[1])),
+            None if std is None else float(std),
+        )
 
-def _mean_std(values: Sequence[float]) -> tuple[float, float]:
-    m = sum(values) / len(values)
-    return m, math.sqrt(sum((v - m) ** 2 for v in values) / len(values))
+
+def _mean_std(values: Sequence[float]) -> tuple[float, float | None]:
+    return sum(values) / len(values), spread(values, ddof=0)
 
 
 def summarize(
@@ -124,18 +177,38 @@ def summarize(
         rates = [100.0 * sum(v) / len(v) for _, v in sorted(runs.items())]
         mean, std = _mean_std(rates)
         rets = returns[skill]
+        n = sum(len(v) for v in runs.values())
+        k = sum(sum(v) for v in runs.values())
         scores.append(
             SkillScore(
                 skill,
                 mean,
                 std,
                 tuple(rates),
-                sum(len(v) for v in runs.values()),
+                n,
                 sum(rets) / len(rets),
                 skill_breakdown(tracked[skill]),
+                k,
+                wilson_interval(k, n),
             )
         )
-    return SuiteReport(name, tuple(scores), sum(s.mean for s in scores) / len(scores))
+    macro = sum(s.mean for s in scores) / len(scores)
+    return SuiteReport(
+        name, tuple(scores), macro, macro_interval([(s.successes, s.episodes) for s in scores])
+    )
+
+
+def rate_cell(mean: float, std: float | None, ci95: tuple[float, float]) -> str:
+    """``"60.0 ± 4.1 [46, 72]"``: the mean, the spread where there is one, the 95% interval."""
+    spread_part = "" if std is None else f" ± {std:.1f}"
+    return f"{mean:.1f}{spread_part} [{ci95[0]:.0f}, {ci95[1]:.0f}]"
+
+
+#: The legend under every success table.
+TABLE_LEGEND = (
+    "Success % over all episodes of a skill; ± the std over evaluation runs (only with several "
+    "runs); [the 95% Wilson interval over the episodes]."
+)
 
 
 def _short(skill: str) -> str:
@@ -145,7 +218,8 @@ def _short(skill: str) -> str:
 
 
 def markdown_table(reports: Sequence[SuiteReport]) -> str:
-    """The paper's layout: one row per method, one column per skill (mean +- std), then the mean."""
+    """The paper's layout: one row per method, one column per skill, then the macro mean; each
+    cell :func:`rate_cell` (mean, ± std over runs where there are several, [95% interval])."""
     skills = [s.skill for s in reports[0].skills]
     head = ["Method", *[_short(s) for s in skills], "Mean"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -153,8 +227,8 @@ def markdown_table(reports: Sequence[SuiteReport]) -> str:
         by = {s.skill: s for s in rep.skills}
         cells = [
             rep.name,
-            *[f"{by[s].mean:.1f} ± {by[s].std:.1f}" for s in skills],
-            f"{rep.mean:.1f}",
+            *[rate_cell(by[s].mean, by[s].std, by[s].ci95) for s in skills],
+            rate_cell(rep.mean, rep.std, rep.ci95),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -228,6 +302,26 @@ def plot_breakdown(reports: Sequence[SuiteReport], path: Path) -> Path:
     return path
 
 
+def read_episodes(path: str | Path) -> list[EpisodeResult]:
+    """The episodes of an ``episodes.jsonl`` (what :func:`write_report` wrote).
+
+    Raises:
+        FileNotFoundError / ValueError: naming the file (and line) that is missing or malformed.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no such episodes file (scripts/evaluate.py writes it)")
+    out = []
+    for n, line in enumerate(p.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            out.append(EpisodeResult(**json.loads(line)))
+        except (json.JSONDecodeError, TypeError) as err:
+            raise ValueError(f"{p}:{n}: not an episode record ({err})") from err
+    return out
+
+
 def _write_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
@@ -253,9 +347,12 @@ def write_report(
             "method": r.name,
             "skill": s.skill,
             "mean": s.mean,
-            "std": s.std,
+            "std": "" if s.std is None else s.std,
+            "ci_low": s.ci95[0],
+            "ci_high": s.ci95[1],
             "runs": " ".join(f"{v:.1f}" for v in s.runs),
             "episodes": s.episodes,
+            "successes": s.successes,
             "mean_return": s.mean_return,
         }
         for r in reports
@@ -266,8 +363,11 @@ def write_report(
             "skill": "MEAN",
             "mean": r.mean,
             "std": "",
+            "ci_low": r.ci95[0],
+            "ci_high": r.ci95[1],
             "runs": "",
-            "episodes": "",
+            "episodes": sum(s.episodes for s in r.skills),
+            "successes": sum(s.successes for s in r.skills),
             "mean_return": "",
         }
         for r in reports
@@ -278,7 +378,11 @@ def write_report(
         writer.writeheader()
         writer.writerows(rows)
     tmp.replace(paths["csv"])
-    md = markdown_table(reports) + "\n\n## Where episodes fail\n\n" + breakdown_table(reports)
+    md = (
+        markdown_table(reports)
+        + f"\n\n{TABLE_LEGEND}\n\n## Where episodes fail\n\n"
+        + breakdown_table(reports)
+    )
     _write_atomic(paths["md"], md + "\n")
     paths["episodes"] = out / "episodes.jsonl"
     _write_atomic(paths["episodes"], "".join(json.dumps(asdict(e)) + "\n" for e in episodes))
@@ -289,7 +393,8 @@ def write_report(
 
 
 def plot_success(reports: Sequence[SuiteReport], path: Path) -> Path:
-    """Grouped bar chart of per-skill success (mean +- std over runs), one colour per row."""
+    """Grouped bar chart of per-skill success, one colour per row; the error bars are the 95%
+    Wilson intervals over each rate's episodes (asymmetric), not a spread over runs."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -301,12 +406,14 @@ def plot_success(reports: Sequence[SuiteReport], path: Path) -> Path:
     for i, rep in enumerate(reports):
         by = {s.skill: s for s in rep.skills}
         means = [by[s].mean for s in skills[:-1]] + [rep.mean]
-        stds = [by[s].std for s in skills[:-1]] + [0.0]
+        cis = [by[s].ci95 for s in skills[:-1]] + [rep.ci95]
+        err = [[max(m - lo, 0.0) for m, (lo, _) in zip(means, cis, strict=True)],
+               [max(hi - m, 0.0) for m, (_, hi) in zip(means, cis, strict=True)]]  # fmt: skip
         xs = [j + (i - (len(reports) - 1) / 2) * width for j in range(len(skills))]
-        ax.bar(xs, means, width, yerr=stds, capsize=2, label=rep.name)
+        ax.bar(xs, means, width, yerr=err, capsize=2, label=rep.name)
     ax.set_xticks(range(len(skills)))
     ax.set_xticklabels([_short(s) for s in skills], rotation=20, ha="right", fontsize=8)
-    ax.set_ylabel("success (%)")
+    ax.set_ylabel("success (%), 95% interval")
     ax.set_ylim(0, 105)
     ax.legend(fontsize=8)
     fig.tight_layout()

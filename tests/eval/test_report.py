@@ -1,4 +1,5 @@
-"""The paper's aggregation: mean/std over runs per skill, macro-average over skills."""
+"""The paper's aggregation: mean/std over runs per skill, macro-average over skills, and the
+95% interval beside every rate."""
 
 from __future__ import annotations
 
@@ -9,7 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mopa_rl.eval.report import EpisodeResult, markdown_table, summarize, write_report
+from mopa_rl.eval.intervals import macro_interval, wilson_interval
+from mopa_rl.eval.report import (
+    EpisodeResult,
+    SuiteReport,
+    markdown_table,
+    summarize,
+    write_report,
+)
 
 
 def _results() -> list[EpisodeResult]:
@@ -74,4 +82,45 @@ def test_markdown_has_the_paper_layout() -> None:
     table = markdown_table([summarize("mopa", _results())])
     head, _, row = table.splitlines()
     assert head == "| Method | PickApple | PlaceBowl | Mean |"
-    assert row.startswith("| mopa | 75.0 ± 20.4 | 50.0 ± 40.8 | 62.5 |")
+    (a_lo, a_hi), (b_lo, b_hi) = wilson_interval(9, 12), wilson_interval(3, 6)
+    m_lo, m_hi = macro_interval([(9, 12), (3, 6)])
+    assert row == (
+        f"| mopa | 75.0 ± 20.4 [{a_lo:.0f}, {a_hi:.0f}] | 50.0 ± 40.8 [{b_lo:.0f}, {b_hi:.0f}] "
+        f"| 62.5 [{m_lo:.0f}, {m_hi:.0f}] |"
+    )
+
+
+def test_one_run_has_no_spread_but_an_interval() -> None:
+    # 4 of 10 episodes in a single run: the table prints no "± 0.0", and the Wilson interval.
+    eps = [EpisodeResult("MiniHAB-PickApple-v0", 0, i, i < 4, 10) for i in range(10)]
+    rep = summarize("mopa", eps)
+    (s,) = rep.skills
+    assert s.std is None and (s.successes, s.episodes) == (4, 10)
+    assert s.ci95 == pytest.approx(wilson_interval(4, 10)) and rep.ci95 == pytest.approx(s.ci95)
+    row = markdown_table([rep]).splitlines()[-1]
+    lo, hi = wilson_interval(4, 10)
+    assert row == f"| mopa | 40.0 [{lo:.0f}, {hi:.0f}] | 40.0 [{lo:.0f}, {hi:.0f}] |"
+    assert "±" not in row
+
+
+def test_reports_round_trip_and_old_reports_get_intervals(tmp_path: Path) -> None:
+    rep = summarize("mopa", _results())
+    assert SuiteReport.from_dict(json.loads(json.dumps(rep.to_dict()))) == rep
+    paths = write_report(tmp_path, [rep], _results())
+    assert SuiteReport.from_dict(json.loads(paths["json"].read_text())) == rep
+    # A results.json from before the intervals: no successes / ci95, a zero std for one run.
+    old = {
+        "name": "old",
+        "mean": 40.0,
+        "skills": {
+            "MiniHAB-PickApple-v0": {"mean": 40.0, "std": 0.0, "runs": [40.0], "episodes": 10}
+        },
+    }
+    back = SuiteReport.from_dict(old)
+    (s,) = back.skills
+    assert s.std is None and s.successes == 4 and s.ci95 == pytest.approx(wilson_interval(4, 10))
+    assert back.ci95 == pytest.approx(wilson_interval(4, 10))
+    rows = list(csv.DictReader(paths["csv"].open()))
+    assert rows[0]["successes"] == "9" and float(rows[0]["ci_low"]) == pytest.approx(
+        rep.skills[0].ci95[0]
+    )
