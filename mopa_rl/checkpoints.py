@@ -15,6 +15,10 @@ The one module that knows where things are. A training run (``scripts/train.py o
         last -> step_00008000    replaced atomically after each save
       logs/  loss.png  config.json
 
+A *seed set* (``scripts/train.py 'seeds=[0,1,2]' out=ROOT``: one recipe trained with several
+``train.seed`` values) is ``ROOT/seeds.json`` (the seeds and each one's run folder) and one run
+folder per seed, ``ROOT/seed_<k>/``, laid out as above; :func:`seed_runs` reads it.
+
 A DAgger run (``scripts/dagger.py out=OUT``) adds ``OUT/iter_<k>/checkpoint/`` (a kept copy) and
 ``OUT/best``, a link to the best iteration's copy. A *policy folder* (``FlowPolicy.save``) is a
 checkpoint without the training files.
@@ -46,6 +50,8 @@ __all__ = [
     "META",
     "POLICY_CONFIG",
     "RUN_CONFIG",
+    "SEED_PREFIX",
+    "SEED_SET",
     "STEP_PREFIX",
     "TRAINER_STATE",
     "WEIGHTS",
@@ -57,7 +63,10 @@ __all__ = [
     "load_trained_policy",
     "resolve",
     "run_config",
+    "seed_run_dir",
+    "seed_runs",
     "step_dir",
+    "write_seed_set",
 ]
 
 CHECKPOINTS = "checkpoints"  #: RUN/<this>/ holds the step folders and ``last``
@@ -71,6 +80,10 @@ EMA_COUNT_KEY = "n_averaged"
 RUN_CONFIG = "config.json"  #: RUN/<this>: the run's resolved training config (beside checkpoints/)
 BEST_LINK = "best"  #: DAgger's OUT/<this>: a symlink to the best iteration's kept checkpoint
 KEPT_CHECKPOINT = "checkpoint"  #: DAgger's OUT/iter_<k>/<this>: a kept copy of a checkpoint
+SEED_SET = "seeds.json"  #: ROOT/<this>: a seed set's manifest (seeds -> run folders)
+SEED_PREFIX = "seed_"  #: ROOT/seed_<k>: the run of training seed k
+#: version of the seed-set manifest's layout (written into it, checked when read)
+SEED_SET_VERSION = 1
 
 
 def checkpoints_dir(run_dir: str | Path) -> Path:
@@ -81,6 +94,54 @@ def checkpoints_dir(run_dir: str | Path) -> Path:
 def step_dir(run_dir: str | Path, step: int) -> Path:
     """``RUN/checkpoints/step_<step:08d>``."""
     return checkpoints_dir(run_dir) / f"{STEP_PREFIX}{step:08d}"
+
+
+def seed_run_dir(root: str | Path, seed: int) -> Path:
+    """``ROOT/seed_<seed>``: where a seed set keeps the run of training seed ``seed``."""
+    return Path(root) / f"{SEED_PREFIX}{int(seed)}"
+
+
+def write_seed_set(root: str | Path, seeds: list[int], extra: dict[str, Any] | None = None) -> Path:
+    """Write ``ROOT/seeds.json`` atomically (``extra``: what else to record, e.g. the command)."""
+    path = Path(root) / SEED_SET
+    body = {
+        "layout_version": SEED_SET_VERSION,
+        "seeds": [int(s) for s in seeds],
+        "runs": {str(s): seed_run_dir(".", s).name for s in seeds},
+        **dict(extra or {}),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(body, indent=1))
+    tmp.replace(path)
+    return path
+
+
+def seed_runs(path: str | Path) -> dict[int, Path] | None:
+    """``{training seed: run folder}`` of the seed set at ``path``, or None when ``path`` is no
+    seed set (no ``seeds.json``).
+
+    Raises:
+        ValueError: a malformed manifest or a newer layout (the message names the file).
+    """
+    manifest = Path(path) / SEED_SET
+    if not manifest.is_file():
+        return None
+    try:
+        body = json.loads(manifest.read_text())
+        version = int(body.get("layout_version", 1))
+        runs = {int(k): Path(path) / str(v) for k, v in body["runs"].items()}
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as err:
+        raise ValueError(
+            f"{manifest}: expected {{'seeds': [...], 'runs': {{seed: folder}}}} ({err})"
+        ) from err
+    if version > SEED_SET_VERSION:
+        raise ValueError(
+            f"{manifest}: layout version {version} is newer than this code's ({SEED_SET_VERSION})"
+        )
+    if not runs:
+        raise ValueError(f"{manifest}: no seeds")
+    return dict(sorted(runs.items()))
 
 
 def is_policy_dir(path: str | Path) -> bool:
@@ -123,6 +184,12 @@ def resolve(path: str | Path | None) -> Path:
         raise FileNotFoundError(f"checkpoint={str(path)!r} does not exist")
     if is_policy_dir(p):
         return p.resolve()
+    if seed_runs(p) is not None:
+        raise FileNotFoundError(
+            f"checkpoint={str(path)!r} is a seed set ({SEED_SET}): name one seed's run "
+            f"({seed_run_dir(p, next(iter(seed_runs(p) or {0: None})))}), or pass the set to "
+            "scripts/evaluate.py, which evaluates every seed"
+        )
     last = latest_checkpoint(p) if p.is_dir() else None
     if last is None:
         raise FileNotFoundError(

@@ -5,11 +5,16 @@
     python scripts/evaluate.py checkpoint=RUN_DIR with_demonstrator=true videos=2 workers=2 out=EVAL_DIR
     python scripts/evaluate.py checkpoint=RUN_DIR inference=server workers=8 out=EVAL_DIR
     python scripts/evaluate.py 'checkpoints={MiniHAB-Pick:RUN_A,MiniHAB-Place:RUN_B,MiniHAB-Drawer:RUN_C,MiniHAB-OpenFridge-v0:RUN_D}' out=EVAL_DIR
+    python scripts/evaluate.py checkpoint=SEED_SET split=test runs=3 episodes=100 out=EVAL_DIR   # a reported row
 
-For each skill: ``runs`` runs of ``episodes`` held-out episodes (seeds from mopa_rl.splits, disjoint
-from the demo seeds), at most ``max_steps`` steps, chunk execution (2 of 4 actions, then replan).
-Writes EVAL_DIR/results.{json,csv,md}, success.png, episodes.jsonl and videos/ (head | hand |
-third-person camera), and prints the table.
+For each skill: ``runs`` runs of ``episodes`` held-out episodes of ``split`` (``val``, the default:
+choosing recipes, iterations and checkpoints; ``test``: reported rows only; seeds from
+mopa_rl.splits, disjoint from the demo seeds), at most ``max_steps`` steps, chunk execution (2 of
+4 actions, then replan). Writes EVAL_DIR/results.{json,csv,md}, success.png, episodes.jsonl and
+videos/ (head | hand | third-person camera), and prints the table. A seed set
+(``train.py 'seeds=[...]'``; also as the values of ``checkpoints=``) is evaluated seed by seed on
+the same episodes into EVAL_DIR/seed_<k>/, and EVAL_DIR's report is the mean and spread over
+seeds with the per-seed rows (mopa_rl.eval.seeds).
 """
 
 from __future__ import annotations
@@ -23,13 +28,15 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 from tqdm.auto import tqdm
 
-from mopa_rl.checkpoints import CHECKPOINTS, POLICY_CONFIG, resolve
+from mopa_rl.checkpoints import CHECKPOINTS, POLICY_CONFIG, resolve, seed_runs
 from mopa_rl.deprecation import rename_field, renamed
 from mopa_rl.eval.protocol import evaluate_suite, route_skills, suite_protocol, suite_skills
-from mopa_rl.eval.report import markdown_table, write_report
+from mopa_rl.eval.report import TABLE_LEGEND, markdown_table, read_episodes, write_report
 from mopa_rl.eval.runner import PolicySpec
+from mopa_rl.eval.seeds import evaluate_seed_set, seed_set_entry
 from mopa_rl.models.checkpoint import read_policy_config
 from mopa_rl.serving import ServerOptions
+from mopa_rl.splits import check_eval_split
 
 
 @dataclass
@@ -43,6 +50,9 @@ class EvaluateConfig:
     policy: str = "checkpoint"
     """checkpoint | demonstrator."""
     suite: str = "MiniHAB-SetTable"
+    split: str = "val"
+    """val: the validation seeds (every recipe, iteration and checkpoint choice) | test: the test
+    seeds, for the rows a results table reports (touch them once per recipe)."""
     runs: int = 3
     episodes: int = 100
     workers: int = 2
@@ -109,6 +119,7 @@ def _run(
             on_result=tick,
             env_kwargs=_env_kwargs(cfg),
             server=_server_options(cfg),
+            split=cfg.split,
         )
 
 
@@ -121,47 +132,93 @@ def main(dcfg: Any) -> None:
     cfg: EvaluateConfig = resolve_deprecated(OmegaConf.to_object(dcfg))
     if cfg.policy not in ("checkpoint", "demonstrator"):
         raise ValueError(f"policy must be 'checkpoint' or 'demonstrator', got {cfg.policy!r}")
+    check_eval_split(cfg.split)
     _server_options(cfg)  # a bad inference= fails before any episode runs
     out = Path(cfg.out)
-    specs = []
+    reports: list[Any] = []
+    primary: PolicySpec | dict[str, PolicySpec] | None = None
+    extra: dict[str, Any] = {}
     if cfg.policy == "checkpoint":
-        specs.append(_checkpoint_policy(cfg))
+        policies, label = _policies(cfg)
+        primary = next(iter(policies.values()))
+        protocol = {"protocol": _protocol(cfg, primary)}
+        if None in policies:  # one policy
+            reports.append(_run(cfg, primary, out, label)[0])
+        else:  # a seed set: every seed on the same episodes, then mean and spread over seeds
+            aggregate, per_seed, _ = evaluate_seed_set(
+                policies, lambda pol, sub, nm: _run(cfg, pol, sub, nm), out_dir=out, name=label,
+                extra=protocol,
+            )  # fmt: skip
+            reports += [aggregate, *per_seed.values()]
+            extra["seed_set"] = seed_set_entry(per_seed)
     elif cfg.demonstrator_dims or cfg.demonstrator_prob or cfg.checkpoints:
         raise ValueError(
             "demonstrator_dims / demonstrator_prob make a checkpoint a hybrid and checkpoints= "
             "names checkpoints: use policy=checkpoint"
         )
     if cfg.policy == "demonstrator" or cfg.with_demonstrator:
-        specs.append((PolicySpec("demonstrator"), "demonstrator"))
-    reports = []
-    for i, (spec, name) in enumerate(specs):
-        sub = out if i == 0 else out / "demonstrator"
-        report, _ = _run(cfg, spec, sub, name)
-        reports.append(report)
-    if len(reports) > 1:
+        sub = out if primary is None else out / "demonstrator"
+        reports.append(_run(cfg, PolicySpec("demonstrator"), sub, "demonstrator")[0])
+    if primary is not None and cfg.with_demonstrator:
         # One table with a row per policy; the first is the primary result at the top level, and
         # the top-level episodes.jsonl is the primary's alone (demonstrator/episodes.jsonl the
         # demonstrator's), so scripts/compare.py can pair either with another evaluation.
-        protocol = suite_protocol(
-            specs[0][0],
-            runs=cfg.runs,
-            episodes=cfg.episodes,
-            max_steps=cfg.max_steps,
-            env_kwargs=_env_kwargs(cfg),
-            server=_server_options(cfg),
-        )
-        write_report(out, reports, _episodes(out), {"protocol": protocol})
+        body = {"protocol": _protocol(cfg, primary), **extra}
+        write_report(out, reports, read_episodes(out / "episodes.jsonl"), body)
     table = markdown_table(reports)
-    print("\n" + table + "\n")
+    print("\n" + table + "\n\n" + TABLE_LEGEND + "\n")
     print(
-        f"[evaluate] wrote {out / 'results.json'}, {out / 'results.md'}, {out / 'success.png'}"
-        + (f", videos in {out / 'videos'}" if cfg.videos else "")
+        f"[evaluate] {cfg.split} split; wrote {out / 'results.json'}, {out / 'results.md'}, "
+        f"{out / 'success.png'}" + (f", videos in {out / 'videos'}" if cfg.videos else "")
     )
 
 
-def _checkpoint_policy(cfg: EvaluateConfig) -> tuple[PolicySpec | dict[str, PolicySpec], str]:
-    """``checkpoint=`` -> one spec and its row label; ``checkpoints=`` -> ``{key: spec}`` (the
-    keys checked against ``suite`` before any episode runs) and a label naming every run."""
+def _protocol(cfg: EvaluateConfig, policy: PolicySpec | dict[str, PolicySpec]) -> dict[str, Any]:
+    return suite_protocol(
+        policy,
+        runs=cfg.runs,
+        episodes=cfg.episodes,
+        max_steps=cfg.max_steps,
+        env_kwargs=_env_kwargs(cfg),
+        server=_server_options(cfg),
+        split=cfg.split,
+    )
+
+
+def _policies(
+    cfg: EvaluateConfig,
+) -> tuple[dict[int | None, PolicySpec | dict[str, PolicySpec]], str]:
+    """``{None: policy}`` for one checkpoint (or one per skill group), ``{training seed:
+    policy}`` for seed sets, and the row label. With ``checkpoints=``, either every value is a
+    seed set with the same seeds (seed k of each group acts together) or none is."""
+    _check_routes(cfg)
+    paths = dict(cfg.checkpoints) if cfg.checkpoints else {"": cfg.checkpoint}
+    sets = {
+        key: seed_runs(p) if p is not None and Path(p).is_dir() else None
+        for key, p in paths.items()
+    }
+    if all(v is None for v in sets.values()):
+        policy, label = _checkpoint_policy(cfg, paths)
+        return {None: policy}, label
+    if any(v is None for v in sets.values()):
+        raise ValueError(
+            f"checkpoints= mixes seed sets and single runs ({paths}): give every group a seed set "
+            "with the same seeds, or every group one run"
+        )
+    seeds = {key: sorted(v) for key, v in sets.items() if v is not None}
+    first = next(iter(seeds.values()))
+    if any(s != first for s in seeds.values()):
+        raise ValueError(f"the seed sets of checkpoints= have different seeds: {seeds}")
+    names = {key: Path(p).name for key, p in paths.items()}
+    out: dict[int | None, Any] = {}
+    label = ""
+    for k in first:
+        per_seed = {key: str(runs[k]) for key, runs in sets.items() if runs is not None}
+        out[k], label = _checkpoint_policy(cfg, per_seed, names)
+    return out, label
+
+
+def _check_routes(cfg: EvaluateConfig) -> None:
     if cfg.checkpoint is not None and cfg.checkpoints:
         raise ValueError("give checkpoint=RUN or checkpoints={suite or skill: RUN, ...}, not both")
     if cfg.checkpoints is not None and not (
@@ -172,12 +229,25 @@ def _checkpoint_policy(cfg: EvaluateConfig) -> tuple[PolicySpec | dict[str, Poli
             f"checkpoints= must map suite or skill names to run directories, e.g. "
             f"'checkpoints={{MiniHAB-Pick:runs/pick,MiniHAB-Place:runs/place}}'; got {cfg.checkpoints!r}"
         )
-    paths = dict(cfg.checkpoints) if cfg.checkpoints else {"": cfg.checkpoint}
+
+
+def _checkpoint_policy(
+    cfg: EvaluateConfig, paths: dict[str, str | None], names: dict[str, str] | None = None
+) -> tuple[PolicySpec | dict[str, PolicySpec], str]:
+    """``{"": path}`` -> one spec and its row label; ``{key: path}`` (``checkpoints=``) ->
+    ``{key: spec}`` (the keys checked against ``suite`` before any episode runs) and a label
+    naming every run (``names``: the labels' run names, by key; default: from the paths)."""
     specs: dict[str, PolicySpec] = {}
-    names, models = [], []
+    labels, models = [], []
     for key, path in paths.items():
         ckpt = resolve(path)  # a run, checkpoint, last, best or policy folder
-        names.append(ckpt.parent.parent.name if ckpt.parent.name == CHECKPOINTS else ckpt.name)
+        labels.append(
+            names[key]
+            if names
+            else ckpt.parent.parent.name
+            if ckpt.parent.name == CHECKPOINTS
+            else ckpt.name
+        )
         models.append(_model_label(ckpt))
         specs[key] = PolicySpec(
             "checkpoint",
@@ -190,10 +260,10 @@ def _checkpoint_policy(cfg: EvaluateConfig) -> tuple[PolicySpec | dict[str, Poli
         )
     if cfg.checkpoints:
         route_skills(specs, suite_skills(cfg.suite))  # a key that covers nothing fails now
-        label = f"{' / '.join(dict.fromkeys(models))} per skill group ({' + '.join(names)})"
+        label = f"{' / '.join(dict.fromkeys(models))} per skill group ({' + '.join(labels)})"
         policy: PolicySpec | dict[str, PolicySpec] = specs
     else:
-        label = f"{models[0]} ({names[0]})"
+        label = f"{models[0]} ({labels[0]})"
         policy = specs[""]
     first = next(iter(specs.values()))
     if cfg.n_exec is not None:
@@ -246,15 +316,6 @@ def _check_assist(cfg: EvaluateConfig, ckpt: Path) -> tuple[int, ...]:
             f"of the whole-body action ({ckpt / POLICY_CONFIG})"
         )
     return tuple(cfg.demonstrator_dims)
-
-
-def _episodes(out: Path) -> list[Any]:
-    import json
-
-    from mopa_rl.eval.report import EpisodeResult
-
-    path = out / "episodes.jsonl"
-    return [EpisodeResult(**json.loads(line)) for line in path.read_text().splitlines() if line]
 
 
 if __name__ == "__main__":

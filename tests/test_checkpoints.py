@@ -97,3 +97,28 @@ def test_from_pretrained_takes_an_old_run_and_its_ema_weights(tmp_path: Path) ->
     policy = StateMLPPolicy.from_pretrained(run)
     assert isinstance(policy, StateMLPPolicy) and not policy.training and _same(policy, ema)
     assert _same(FlowPolicy.from_pretrained(step_dir(run, 5), ema=False), raw)
+
+
+def test_a_seed_set_lists_its_runs_and_is_not_one_checkpoint(tmp_path: Path) -> None:
+    from mopa_rl.checkpoints import SEED_SET, seed_run_dir, seed_runs, write_seed_set
+
+    assert seed_runs(tmp_path) is None  # no manifest: not a seed set
+    write_seed_set(tmp_path, [2, 0], {"config": {"lr": 1}})
+    assert seed_runs(tmp_path) == {0: tmp_path / "seed_0", 2: tmp_path / "seed_2"}
+    assert seed_run_dir(tmp_path, 2) == tmp_path / "seed_2"
+    assert json.loads((tmp_path / SEED_SET).read_text())["config"] == {"lr": 1}
+    assert not list(tmp_path.glob("*.tmp"))
+    _old_run(seed_run_dir(tmp_path, 0))
+    with pytest.raises(FileNotFoundError, match=r"is a seed set \(seeds\.json\).*seed_0"):
+        resolve(tmp_path)
+    assert resolve(seed_run_dir(tmp_path, 0)).name == "step_00000005"  # one seed's run resolves
+    for body, message in (
+        ("{not json", "expected"),
+        (json.dumps({"seeds": [0]}), "expected"),
+        (json.dumps({"runs": {}}), "no seeds"),
+        (json.dumps({"layout_version": 9, "runs": {"0": "seed_0"}}), "layout version 9 is newer"),
+    ):
+        (tmp_path / SEED_SET).write_text(body)
+        with pytest.raises(ValueError, match=message) as err:
+            seed_runs(tmp_path)
+        assert str(tmp_path / SEED_SET) in str(err.value)

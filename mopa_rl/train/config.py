@@ -126,7 +126,14 @@ class TrainConfig:
     out: str = MISSING
     """Run directory (checkpoints/, logs/, eval/)."""
     resume: bool = False
-    """Continue from out/checkpoints/last."""
+    """Continue from out/checkpoints/last (with ``seeds``: every seed's run)."""
+    seeds: list[int] = field(default_factory=list)
+    """Train the recipe once per training seed (``train.seed``), each into ``out/seed_<k>``,
+    with ``out/seeds.json`` naming them (a seed set: ``scripts/evaluate.py`` evaluates every
+    seed). Empty: one run with ``train.seed`` into ``out``."""
+    jobs: int = 1
+    """With ``seeds``: runs side by side (each its own process; ``train.threads=0`` then gives
+    each ``cores // jobs`` torch threads). 1: one after another."""
 
 
 def register_train_configs() -> None:
