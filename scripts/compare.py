@@ -5,8 +5,12 @@ exact test and a paired bootstrap interval of the difference, per skill and for 
     python scripts/compare.py A/episodes.jsonl B/episodes.jsonl --names MoPA state-MLP --json out.json
     python scripts/compare.py runs/pick/eval+runs/place/eval runs/suite/eval   # an arm from several
                                                        # evaluations of disjoint skills, joined by +
+    python scripts/compare.py runs/x_seeds/eval runs/y_seeds/eval   # seed sets: K vs K training seeds
 
-Prints a markdown table (rates in percent, diff = A - B).
+Prints a markdown table (rates in percent, diff = A - B) and the tests it used. Evaluations of
+different splits (val / test) are refused, and so are different episode seeds unless
+--shared-only pairs on the seeds both ran. Seed sets (scripts/evaluate.py on a train.py
+'seeds=[...]' run) are paired per training seed and episode (mopa_rl.eval.stats).
 """
 
 from __future__ import annotations
@@ -27,9 +31,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reps", type=int, default=10_000, help="bootstrap resamples")
     parser.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    parser.add_argument(
+        "--shared-only",
+        action="store_true",
+        help="pair on the episode seeds both evaluated (default: different seeds are an error)",
+    )
     args = parser.parse_args(argv)
     arms = [a.split("+") if "+" in a else a for a in (args.a, args.b)]
-    rows, notes = compare_files(*arms, reps=args.reps, seed=args.seed)
+    try:
+        rows, notes = compare_files(
+            *arms, reps=args.reps, seed=args.seed, shared_only=args.shared_only
+        )
+    except (FileNotFoundError, ValueError) as err:
+        print(f"compare.py: {err}", file=sys.stderr)
+        return 2
     print(comparison_table(rows, *args.names))
     for note in notes:
         print(f"note: {note}")

@@ -1,5 +1,6 @@
 """Paired comparison of two evaluations: McNemar's exact test against the binomial sum written
-out, Fisher's test, the bootstrap interval, seed pairing and bad input."""
+out, Fisher's test, the bootstrap interval, seed pairing, seed sets (K vs K), split refusals and
+bad input."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from mopa_rl.eval.stats import compare, compare_files, load_outcomes, mcnemar_exact
+from mopa_rl.eval.stats import Arm, compare, compare_files, load_arm, load_outcomes, mcnemar_exact
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -44,7 +45,11 @@ def test_pairs_on_shared_seeds_per_skill_and_for_the_mean(tmp_path: Path) -> Non
     b_pick = {s: s in (0, 7) for s in range(10)}
     a = {"MiniHAB-PickApple-v0": a_pick, "MiniHAB-PlaceBowl-v0": {0: True, 1: False}}
     b = {"MiniHAB-PickApple-v0": b_pick, "MiniHAB-PlaceBowl-v0": {0: True, 1: True}}
-    rows, notes = compare(a, b, reps=2000)
+    with pytest.raises(
+        ValueError, match=r"PickApple-v0: the evaluations ran different episode seeds"
+    ):
+        compare(a, b, reps=10)
+    rows, notes = compare(a, b, reps=2000, shared_only=True)
     pick, place, mean = rows
     assert (pick.n, pick.only_a, pick.only_b) == (10, 6, 1)
     assert pick.rate_a == pytest.approx(70.0) and pick.rate_b == pytest.approx(20.0)
@@ -55,10 +60,10 @@ def test_pairs_on_shared_seeds_per_skill_and_for_the_mean(tmp_path: Path) -> Non
     assert mean.rate_a == pytest.approx((70 + 50) / 2) and mean.rate_b == pytest.approx(60.0)
     assert mean.p_mcnemar == pytest.approx(_mcnemar_by_hand(6, 2))
     assert any("1 seed(s) not shared" in n for n in notes)
-    again, _ = compare(a, b, reps=2000)
+    again, _ = compare(a, b, reps=2000, shared_only=True)
     assert again == rows  # the bootstrap is seeded
     fa, fb = _write(tmp_path / "a.jsonl", a), _write(tmp_path / "b.jsonl", b)
-    assert compare_files(fa, fb, reps=2000)[0] == rows
+    assert compare_files(fa, fb, reps=2000, shared_only=True)[0] == rows
     out = subprocess.run(
         [
             sys.executable,
@@ -68,6 +73,7 @@ def test_pairs_on_shared_seeds_per_skill_and_for_the_mean(tmp_path: Path) -> Non
             "--names",
             "X",
             "Y",
+            "--shared-only",
         ],
         capture_output=True,
         text=True,
@@ -86,8 +92,12 @@ def test_bad_input_names_the_file_and_line(tmp_path: Path) -> None:
     bad.write_text('{"skill": "x", "seed": 1, "success": true}\n' * 2)
     with pytest.raises(ValueError, match="seed 1 of x appears twice"):
         load_outcomes(bad)
-    with pytest.raises(ValueError, match="share no"):
+    with pytest.raises(
+        ValueError, match=r"x: the evaluations ran different episode seeds \(A: 1, B: 1"
+    ):
         compare({"x": {1: True}}, {"x": {2: True}})
+    with pytest.raises(ValueError, match="share no"):
+        compare({"x": {1: True}}, {"x": {2: True}}, shared_only=True)
 
 
 def test_an_arm_from_several_evaluations_of_disjoint_skills(tmp_path: Path) -> None:
@@ -117,3 +127,98 @@ def test_an_arm_from_several_evaluations_of_disjoint_skills(tmp_path: Path) -> N
         ValueError, match=r"PickApple-v0 is evaluated in both .*pick\.jsonl and .*b\.jsonl"
     ):
         compare_files([pick, fb], fb)
+
+
+def _write_set(path: Path, runs: dict[int, dict[str, dict[int, bool]]]) -> Path:
+    """An episodes.jsonl of a seed set: every episode with its training seed."""
+    lines = [
+        json.dumps({"skill": k, "run": 0, "seed": s, "success": ok, "steps": 1, "train_seed": t})
+        for t, outcomes in runs.items()
+        for k, seeds in outcomes.items()
+        for s, ok in seeds.items()
+    ]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+VAL = 1_000_000_000  # the first validation seed
+PICK = "MiniHAB-PickApple-v0"
+
+
+def _set(wins: dict[int, list[int]], episodes: int = 10) -> dict[int, dict[str, dict[int, bool]]]:
+    """Training seed -> {PICK: {episode seed: success}}, success on the listed episode indices."""
+    return {t: {PICK: {VAL + i: i in won for i in range(episodes)}} for t, won in wins.items()}
+
+
+def test_seed_sets_pair_seed_by_seed_with_a_pooled_mcnemar_and_welch(tmp_path: Path) -> None:
+    from scipy import stats as st
+
+    a = _set({0: [0, 1, 2, 3, 4, 5], 1: [0, 1, 2, 3, 4, 5, 6, 7], 2: [0, 1, 2, 3, 4]})
+    b = _set({5: [0, 1, 2], 6: [1, 2, 3, 4, 9], 7: [0]})
+    fa, fb = _write_set(tmp_path / "a.jsonl", a), _write_set(tmp_path / "b.jsonl", b)
+    rows, _ = compare_files(fa, fb, reps=500)
+    pick = rows[0]
+    # Seed pairs by rank: (0, 5), (1, 6), (2, 7); discordant counts pooled over the pairs.
+    only_a = sum(
+        a[ta][PICK][s] and not b[tb][PICK][s]
+        for ta, tb in ((0, 5), (1, 6), (2, 7))
+        for s in a[ta][PICK]
+    )
+    only_b = sum(
+        b[tb][PICK][s] and not a[ta][PICK][s]
+        for ta, tb in ((0, 5), (1, 6), (2, 7))
+        for s in a[ta][PICK]
+    )
+    assert (pick.n, pick.only_a, pick.only_b, pick.k_a, pick.k_b) == (30, only_a, only_b, 3, 3)
+    assert pick.p_mcnemar == pytest.approx(_mcnemar_by_hand(only_a, only_b))
+    rates_a, rates_b = [60.0, 80.0, 50.0], [30.0, 50.0, 10.0]
+    assert pick.rate_a == pytest.approx(sum(rates_a) / 3) and pick.rate_b == pytest.approx(30.0)
+    # Welch's t-test on the per-seed rates, written out.
+    va, vb = st.tvar(rates_a) / 3, st.tvar(rates_b) / 3
+    t = (sum(rates_a) / 3 - sum(rates_b) / 3) / (va + vb) ** 0.5
+    dof = (va + vb) ** 2 / (va**2 / 2 + vb**2 / 2)
+    assert pick.p_seeds == pytest.approx(2 * st.t.sf(abs(t), dof))
+    assert "pooled" in pick.test and "Welch" in pick.test
+    out = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "compare.py"), str(fa), str(fb)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "Welch" in out and "3 vs 3 seeds" in out
+    # One evaluation against a seed set: the single run meets each of the three seeds.
+    single = {PICK: a[0][PICK]}
+    rows1, _ = compare(single, load_arm(fb), reps=200)
+    assert (rows1[0].n, rows1[0].k_a, rows1[0].k_b, rows1[0].p_seeds) == (30, 1, 3, None)
+    with pytest.raises(ValueError, match="seed sets are paired seed by seed"):
+        compare(load_arm(fa), Arm({5: b[5], 6: b[6]}, "val"))
+
+
+def test_mismatched_splits_are_refused(tmp_path: Path) -> None:
+    val = _write(tmp_path / "val.jsonl", {PICK: {VAL: True, VAL + 1: False}})
+    test = _write(tmp_path / "test.jsonl", {PICK: {900_000_000: True, 900_000_001: True}})
+    with pytest.raises(ValueError, match=r"on the val split and B .* on the test split"):
+        compare_files(val, test)
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "compare.py"), str(val), str(test)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2 and "same split" in proc.stderr and "Traceback" not in proc.stderr
+    # A file that mixes splits, and a results.json that disagrees with the seeds.
+    mixed = _write(tmp_path / "mixed.jsonl", {PICK: {VAL: True, 900_000_000: True}})
+    with pytest.raises(ValueError, match=r"several splits \['test', 'val'\]"):
+        load_arm(mixed)
+    folder = tmp_path / "ev"
+    folder.mkdir()
+    _write(folder / "episodes.jsonl", {PICK: {VAL: True}})
+    (folder / "results.json").write_text(json.dumps({"protocol": {"split": "test"}}))
+    with pytest.raises(
+        ValueError, match=r"its seeds are val seeds but .*results\.json says split='test'"
+    ):
+        load_arm(folder)
+    # Different episode seeds on the same split: refused unless asked to pair on the shared ones.
+    other = _write(tmp_path / "other.jsonl", {PICK: {VAL: True, VAL + 2: False}})
+    with pytest.raises(ValueError, match="different episode seeds"):
+        compare_files(val, other)
+    assert compare_files(val, other, shared_only=True)[0][0].n == 1
