@@ -105,6 +105,9 @@ class DaggerConfig:
     (RayCollector)."""
     ray_address: str | None = None
     """collector=ray: an existing Ray cluster ("auto", "HOST:6379"); null: a local one."""
+    frames_per_batch: int = 50
+    """Frames a worker steps between hand-offs to the collector (episodes longer than this are
+    joined from several hand-offs; smaller: finer-grained polling, more overhead)."""
     eval_runs: int = 1
     eval_episodes: int = 5
     eval_workers: int = 1
@@ -354,6 +357,7 @@ class DaggerRun:
             workers_per_skill=self.cfg.workers_per_skill,
             seed=self.cfg.seed * 7919 + 1000 * self.state.finished,
             kind=self.cfg.collector,
+            frames_per_batch=self.cfg.frames_per_batch,
             max_steps=self.cfg.max_steps,
             ray_address=self.cfg.ray_address,
             coach=self.cfg.coach,

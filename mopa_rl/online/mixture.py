@@ -1,5 +1,14 @@
 """The DAgger mixture policy: at each env step, the demonstrator's action with probability beta,
-the learner's otherwise (Ross et al., 2011: pi_i = beta_i pi* + (1 - beta_i) pi_hat_i)."""
+the learner's otherwise (Ross et al., 2011: pi_i = beta_i pi* + (1 - beta_i) pi_hat_i).
+
+Every frame carries the same keys whoever acted. A chunk executor keeps its plan in the frame
+(``"counter"``, ``("vla_action", "chunk")``, ``"observe_next"``), and a DAgger collector runs
+across iterations, so one episode can start at beta = 1 (the learner never called) and finish at
+beta < 1; TorchRL joins an episode's frames from several batches, which needs one key set. So
+when the learner is not called, the mixture writes the executor's state as "no plan": the
+counter at its replan interval (the next learner call plans from the current state), a zero
+chunk and ``observe_next`` true (:func:`idle_executor_state`).
+"""
 
 from __future__ import annotations
 
@@ -7,10 +16,11 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
+from torchrl.modules import MultiStepActorWrapper
 
-from mopa_rl.keys import ACTION_KEY
+from mopa_rl.keys import ACTION_KEY, OBSERVE_NEXT_KEY
 
-__all__ = ["BY_DEMONSTRATOR_KEY", "DEMONSTRATOR_ACTION_KEY", "MixturePolicy"]
+__all__ = ["BY_DEMONSTRATOR_KEY", "DEMONSTRATOR_ACTION_KEY", "MixturePolicy", "idle_executor_state"]
 
 #: Written by :class:`mopa_rl.envs.minihab.demonstrator_label.DemonstratorLabel`: the
 #: demonstrator's action ``(B, A)``.
@@ -58,15 +68,13 @@ class MixturePolicy(TensorDictModuleBase):
         beta = float(self.beta)
         if beta >= 1.0:
             use_demonstrator = torch.ones((*batch, 1), dtype=torch.bool, device=demonstrator.device)
+            if isinstance(self.learner, MultiStepActorWrapper):
+                # The demonstrator drives: whatever the learner had planned is stale.
+                for key, value in idle_executor_state(self.learner, demonstrator).items():
+                    tensordict.set(key, value)
             return tensordict.set(ACTION_KEY, demonstrator.clone()).set(
                 BY_DEMONSTRATOR_KEY, use_demonstrator
             )
-        counter_key = getattr(self.learner, "counter_key", None)
-        if counter_key is not None and tensordict.get(counter_key, None) is None:
-            # The learner has not acted in these episodes yet (beta was 1 until now): a chunk
-            # executor then plans from the current state, as after a reset.
-            init_key = self.learner.init_key
-            tensordict.set(init_key, torch.ones_like(tensordict.get(init_key)))
         with torch.no_grad():
             tensordict = self.learner(tensordict)
         coin = torch.rand((*batch, 1), generator=self.generator).to(demonstrator.device)
@@ -75,3 +83,33 @@ class MixturePolicy(TensorDictModuleBase):
             use_demonstrator, demonstrator, tensordict.get(ACTION_KEY).to(demonstrator.dtype)
         )
         return tensordict.set(ACTION_KEY, action).set(BY_DEMONSTRATOR_KEY, use_demonstrator)
+
+
+def idle_executor_state(
+    executor: MultiStepActorWrapper, action: torch.Tensor
+) -> dict[NestedKey, torch.Tensor]:
+    """The state a chunk executor keeps in each frame, set to "no plan": its next call plans.
+
+    Args:
+        executor: a :class:`~torchrl.modules.MultiStepActorWrapper` (e.g.
+            :class:`mopa_rl.models.chunking.ChunkExecutor`) with ``n_steps`` set.
+        action: an action of the batch ``(*B, A)`` (gives the batch, size, dtype and device).
+
+    Returns:
+        ``{counter_key: int32 (*B, 1) = the replan interval, cache key: zeros (*B, H, A)}`` and,
+        for an executor that writes it, ``{"observe_next": True (*B, 1)}``.
+    """
+    if executor.n_steps is None:
+        raise ValueError("idle_executor_state needs an executor with n_steps (the chunk length H)")
+    batch = action.shape[:-1]
+    interval = executor.replan_interval or executor.n_steps
+    state: dict[NestedKey, torch.Tensor] = {
+        executor.counter_key: torch.full(
+            (*batch, 1), interval, dtype=torch.int32, device=action.device
+        )
+    }
+    for cache_key in executor._actor_keys_map.values():
+        state[cache_key] = action.new_zeros((*batch, executor.n_steps, action.shape[-1]))
+    if OBSERVE_NEXT_KEY in executor.out_keys:
+        state[OBSERVE_NEXT_KEY] = torch.ones((*batch, 1), dtype=torch.bool, device=action.device)
+    return state

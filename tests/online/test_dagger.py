@@ -291,7 +291,10 @@ def test_readme_dagger_command_runs_on_the_whole_suite(
     imitation_run: tuple[Path, Path], tmp_path: Path
 ) -> None:
     """Pick, Place and Open/Close workers in one collector (their info checks differ); the
-    default worker count cycles several skills per worker on a small machine."""
+    default worker count cycles several skills per worker on a small machine. Two iterations
+    (beta 1, then 0.5) with hand-offs shorter than an episode: episodes begun by the demonstrator
+    alone are finished by the mixture, and TorchRL joins their frames across hand-offs (this
+    crashed when learner-acted frames carried the chunk executor's keys and the others not)."""
     from mopa_rl.envs.minihab import SUITES
 
     suite = set(SUITES["MiniHAB-SetTable"])
@@ -302,27 +305,42 @@ def test_readme_dagger_command_runs_on_the_whole_suite(
         "scripts/dagger.py",
         f"checkpoint={run}",
         "suite=MiniHAB-SetTable",
-        "iterations=1",
+        "iterations=2",
         f"out={out}",
-        # tiny settings
+        # tiny settings; a worker hands over every 5 frames, an episode is 12
         "episodes_per_skill=1",
         "train_steps=1",
         "eval_episodes=1",
-        "max_steps=8",
+        "max_steps=12",
+        "frames_per_batch=5",
         "progress=false",
     ]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stderr[-4000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert [r["iteration"] for r in summary["iterations"]] == [0, 1]
-    assert set(summary["iterations"][1]["skills"]) == suite
-    collected = json.loads((out / "state.json").read_text())["iterations"][1]["collected"]
-    assert set(collected["per_skill"]) == suite
-    assert all(s["rollouts"] >= 1 for s in collected["per_skill"].values())
-    _, episodes = load_rollouts(out / "iter_1" / "rollouts")
-    assert {e.skill for e in episodes} == suite and all(e.length == 8 for e in episodes)
+    assert [r["iteration"] for r in summary["iterations"]] == [0, 1, 2]
+    assert set(summary["iterations"][2]["skills"]) == suite
+    state = json.loads((out / "state.json").read_text())
+    assert [it["beta"] for it in state["iterations"]] == [None, 1.0, 0.5]
+    for k in (1, 2):
+        collected = state["iterations"][k]["collected"]
+        assert set(collected["per_skill"]) == suite
+        assert all(s["rollouts"] >= 1 for s in collected["per_skill"].values())
+        data, episodes = load_rollouts(out / f"iter_{k}" / "rollouts")
+        assert {e.skill for e in episodes} == suite
+        # Whole episodes only, joined across batches: done on the last frame and on no other
+        # (12 steps, or fewer where a learner dropped the object and the episode failed).
+        for e in episodes:
+            rows = data[e.start : e.start + e.length]
+            done = rows["terminated"] | rows["truncated"]
+            assert 1 <= e.length <= 12 and bool(done[-1]) and not bool(done[:-1].any()), e
+            assert e.length == 12 or bool(rows["terminated"][-1]), e
+    _, second = load_rollouts(out / "iter_2" / "rollouts")
+    # At beta 0.5 the learner acts on part of the steps (an episode begun in iteration 1 has its
+    # first frames from the demonstrator alone).
+    assert 0.0 < sum(e.demonstrator_share for e in second) / len(second) < 1.0
     best = summary["best"]
-    assert best["iteration"] in (0, 1) and not summary["stopped_early"]
+    assert best["iteration"] in (0, 1, 2) and not summary["stopped_early"]
     assert (out / "best").resolve() == (out / f"iter_{best['iteration']}" / "checkpoint").resolve()
     assert f"[dagger] best: iteration {best['iteration']}" in proc.stdout
 

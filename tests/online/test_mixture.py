@@ -83,3 +83,45 @@ def test_a_chunk_executor_can_take_over_mid_episode() -> None:
     assert learner.any() and torch.equal(
         out["action"][learner], torch.zeros(int(learner.sum()), 11)
     )
+
+
+def test_every_frame_has_the_same_keys_whoever_acted() -> None:
+    """A collector joins an episode's frames from several batches, so frames at beta = 1 (the
+    learner idle) must carry the chunk executor's keys too: the real ChunkExecutor, as DAgger
+    builds it, over beta 1 -> 0.5 -> 1 in one episode."""
+    from mopa_rl.keys import OBSERVE_NEXT_KEY
+    from mopa_rl.models.chunking import ChunkExecutor
+    from mopa_rl.online.mixture import idle_executor_state
+
+    calls = []
+
+    class Chunk(torch.nn.Module):
+        def forward(self, state: torch.Tensor) -> torch.Tensor:
+            calls.append(state.shape[0])
+            return torch.arange(4.0).view(1, 4, 1).expand(state.shape[0], 4, 11).clone()
+
+    executor = ChunkExecutor(
+        TensorDictModule(Chunk(), ["state"], [("vla_action", "chunk")]),
+        n_steps=4,
+        replan_interval=2,
+        action_keys=["action"],
+        chunk_keys=[("vla_action", "chunk")],
+    )
+    policy = MixturePolicy(executor, beta=1.0, seed=3)
+    keys, actions = [], []
+    td = _td(6).set("is_init", torch.ones(6, 1, dtype=torch.bool))
+    for beta in [1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]:
+        policy.set_beta(beta)
+        td = policy(td.clone())
+        keys.append(set(td.keys(include_nested=True, leaves_only=True)))
+        actions.append(td["action"][0, 0].item())
+        td.set("is_init", torch.zeros(6, 1, dtype=torch.bool))
+    assert all(k == keys[0] for k in keys), [k ^ keys[0] for k in keys]
+    assert OBSERVE_NEXT_KEY in keys[0] and ("vla_action", "chunk") in keys[0]
+    # beta 1, 1: the demonstrator; then the learner plans from the current state (chunk step 0),
+    # executes 2 of 4, replans; after the demonstrator's step at beta 1 it plans afresh.
+    assert actions == [-0.5, -0.5, 0.0, 1.0, 0.0, -0.5, 0.0]
+    assert calls == [6, 6, 6]
+    idle = idle_executor_state(executor, torch.zeros(2, 11))
+    assert idle["counter"].dtype == torch.int32 and idle["counter"].eq(2).all()
+    assert idle[("vla_action", "chunk")].shape == (2, 4, 11) and idle[OBSERVE_NEXT_KEY].all()
