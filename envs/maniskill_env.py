@@ -177,6 +177,25 @@ class ManiSkillEnv(EnvBase):
         """The wrapped ManiSkill gym env."""
         return self._env
 
+    @property
+    def episode_seeds(self) -> list[int]:
+        """The seed each sub-env's current episode was reset with (``reset(seed=s)`` replays it)."""
+        return [int(s) for s in self._episode_seed]
+
+    def observe(self) -> TensorDictBase:
+        """The observation tensordict of the current state, as :meth:`reset` returns one
+        (``done`` False; rendered unless the obs mode is ``"state"``), without stepping: e.g.
+        after :func:`mopa_rl.envs.sim_state.restore_state` changed the simulator."""
+        info = self._base.get_info()
+        return self._start_td(self._base.get_obs(info), info)
+
+    def _start_td(self, obs: Mapping[str, Any], info: Mapping[str, Any]) -> TensorDict:
+        """The observation tensordict of a state no step led to (a reset, a restore)."""
+        zeros = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
+        return self._observation_td(
+            obs, info, done=zeros, terminated=zeros.clone(), truncated=zeros.clone()
+        )
+
     def render(self) -> torch.Tensor:
         """Frames of the env's render camera ``uint8 (B, H, W, 3)`` (needs ``render_mode``)."""
         frames = self._env.render()
@@ -313,10 +332,7 @@ class ManiSkillEnv(EnvBase):
         # ManiSkill takes one seed per sub-env; with a partial reset the others keep theirs.
         seed = full[0] if self.num_envs == 1 else full
         obs, info = self._env.reset(seed=seed, options=options)
-        zeros = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
-        return self._observation_td(
-            obs, info, done=zeros, terminated=zeros.clone(), truncated=zeros.clone()
-        )
+        return self._start_td(obs, info)
 
     def _skips_render(self, tensordict: TensorDictBase) -> bool:
         """True when no sub-env will read the next observation (``"observe_next"`` all False)."""

@@ -96,6 +96,7 @@ class MiniHABEnv(BaseEnv):
         self._object_sets: list[ObjectSet] = []
         self._clears, self._closing = 0, False
         self._in_transition, self._state_memo = False, None
+        self._grasp_override: torch.Tensor | None = None
         super().__init__(
             *args,
             robot_uids=robot_uids,
@@ -321,12 +322,32 @@ class MiniHABEnv(BaseEnv):
         qpos[:, -2:] = torch.tensor(opening, dtype=qpos.dtype).unsqueeze(1)
         self.agent.robot.set_qpos(qpos)
 
+    # -- episode state beyond the physics (mopa_rl.envs.sim_state) ---------------------------
+    def get_episode_state(self) -> dict[str, torch.Tensor]:
+        """What a restored state needs besides ManiSkill's ``get_state_dict()``: the running
+        contact force and its step counter, and the grasp check ``(B,)`` (it reads contacts,
+        which a restored simulator does not have until its next step)."""
+        return {
+            "robot_cumulative_force": self.robot_cumulative_force.clone(),
+            "force_step": self._force_step.clone(),
+            "is_grasped": self.is_grasped().clone(),
+        }
+
+    def set_episode_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Sets :meth:`get_episode_state`'s entries; the grasp check reports the saved value
+        until the next step simulates contacts again."""
+        self.robot_cumulative_force[:] = state["robot_cumulative_force"]
+        self._force_step[:] = state["force_step"]
+        self._grasp_override = state["is_grasped"].to(torch.bool).clone()
+
     # -- one read of each pose per transition ------------------------------------------------
     def step(self, action: Any) -> tuple:
+        self._grasp_override = None  # this step simulates the contacts again
         with self._transition():
             return super().step(action)
 
     def reset(self, seed: Any = None, options: dict | None = None) -> tuple:
+        self._grasp_override = None
         with self._transition():
             return super().reset(seed=seed, options=options)
 
@@ -387,7 +408,10 @@ class MiniHABEnv(BaseEnv):
 
     def is_grasped(self) -> torch.Tensor:
         """``(B,)``: fingers hold the skill's object or handle (MS-HAB's 30 degree contact test), it
-        is near the gripper, and at step 0 the episode's initial state decides (stale contacts)."""
+        is near the gripper, and at step 0 the episode's initial state decides (stale contacts), as
+        the saved value does in a restored state before its first step."""
+        if self._grasp_override is not None:
+            return self._grasp_override
         body = self.furniture.link if self.articulated else self.target
         contacts = self.agent.is_grasping(body, max_angle=C.PICK.grasp_max_angle)
         near = (

@@ -67,6 +67,12 @@ class MiniHABDemonstrator(TensorDictModuleBase):
         rows = [self.policy(snapshot(sim, i)) for i in range(sim.num_envs)]
         return torch.as_tensor(np.stack(rows), dtype=torch.float32, device=self.env.device)
 
+    def phases(self) -> list[str]:
+        """The phase each sub-env's action comes from in the current state (``"drive"``,
+        ``"descend"``, ``"lift"``, ...: :meth:`~.skills.SkillPolicy.decide`)."""
+        sim = self.sim
+        return [self.policy.decide(snapshot(sim, i)).phase for i in range(sim.num_envs)]
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = self.actions()
         if tensordict.batch_size != action.shape[:1]:
