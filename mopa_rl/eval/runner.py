@@ -49,6 +49,10 @@ from .report import EpisodeResult
 __all__ = ["EpisodeSpec", "PolicySpec", "run_episodes", "run_episodes_parallel"]
 
 
+#: ``before_step(spec, t, env, td)`` of :func:`run_episodes`.
+BeforeStep = Callable[["EpisodeSpec", int, Any, Any], None]
+
+
 @dataclass(frozen=True)
 class EpisodeSpec:
     skill: str
@@ -182,6 +186,7 @@ def run_episodes(
     assist: PolicySpec | None = None,
     render_on_demand: bool = True,
     env_kwargs: Mapping[str, Any] | None = None,
+    before_step: BeforeStep | None = None,
 ) -> list[EpisodeResult]:
     """Run ``episodes`` in this process with ``policy`` (a MoPA policy, or ``None`` = the
     demonstrator; ``assist``: a :class:`PolicySpec` whose ``demonstrator_dims`` /
@@ -190,7 +195,10 @@ def run_episodes(
     ``obs_mode`` None: ``"rgb"`` when the policy reads cameras or the episode is filmed, else
     ``"state"`` (no rendering; the simulation, and so the outcome, is the same).
     ``render_on_demand``: render only the observations the executor reads (identical outcomes).
-    ``env_kwargs``: more :func:`mopa_rl.envs.make_env` arguments (e.g. ``robot_mesh_keep``)."""
+    ``env_kwargs``: more :func:`mopa_rl.envs.make_env` arguments (e.g. ``robot_mesh_keep``).
+    ``before_step(spec, t, env, td)``: called before each action with the steps taken so far
+    (``t`` from 0), the :class:`~mopa_rl.envs.ManiSkillEnv` and the observation tensordict; it
+    may read the simulator (:mod:`mopa_rl.eval.takeover` saves its state) but not change it."""
     from mopa_rl.envs import make_env  # the simulator: imported only where envs are built
 
     results: list[EpisodeResult] = []
@@ -214,7 +222,9 @@ def run_episodes(
                     _actor_for(env, policy, n_exec, assist),
                 )
             tenv, (act, start) = envs[spec.skill, mode, lazy]
-            results.append(_episode(tenv, act, start, spec, max_steps, video_dir, step_mdp))
+            results.append(
+                _episode(tenv, act, start, spec, max_steps, video_dir, step_mdp, before_step)
+            )
     finally:
         for tenv, _ in envs.values():
             tenv.close()
@@ -229,6 +239,7 @@ def _episode(
     max_steps: int,
     video_dir: Any,
     step_mdp: Callable,
+    before_step: BeforeStep | None = None,
 ) -> EpisodeResult:
     start(spec.seed)
     td = tenv.reset(seed=spec.seed)
@@ -239,6 +250,8 @@ def _episode(
     with torch.no_grad():
         for t in range(1, max_steps + 1):
             steps = t
+            if before_step is not None:
+                before_step(spec, t - 1, tenv.base_env, td)
             td = act(td)
             td = tenv.step(td)
             nxt = td["next"]
