@@ -314,6 +314,7 @@ class ManiSkillEnv(EnvBase):
         tensordict: TensorDictBase | None = None,
         *,
         seed: int | Sequence[int] | torch.Tensor | None = None,
+        reconfigure: bool = False,
         **kwargs: Any,
     ) -> TensorDictBase:
         """Reset the sub-envs flagged by ``"_reset"`` (all when absent).
@@ -321,6 +322,8 @@ class ManiSkillEnv(EnvBase):
         Args:
             seed: episode seed(s) for the sub-envs being reset, in order (an int when one is);
                 ``None`` draws them from the generator :meth:`set_seed` seeded.
+            reconfigure: rebuild the scene even where the task's ``reconfiguration_freq`` would
+                not (ManiSkill's ``options["reconfigure"]``).
         """
         env_idx = self._reset_indices(tensordict)
         seeds = self._draw_seeds(seed, env_idx)
@@ -329,6 +332,8 @@ class ManiSkillEnv(EnvBase):
         options: dict[str, Any] = {}
         if len(env_idx) != self.num_envs:
             options["env_idx"] = env_idx.to(self._base.device)
+        if reconfigure:
+            options["reconfigure"] = True
         # ManiSkill takes one seed per sub-env; with a partial reset the others keep theirs.
         seed = full[0] if self.num_envs == 1 else full
         obs, info = self._env.reset(seed=seed, options=options)

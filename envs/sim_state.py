@@ -64,13 +64,16 @@ def save_state(env: Any) -> SimState:
     )
 
 
-def restore_state(env: Any, state: SimState) -> TensorDictBase:
+def restore_state(env: Any, state: SimState, *, rebuild: bool = True) -> TensorDictBase:
     """Put ``env`` into ``state``; returns the observation tensordict of that state, as ``reset``
     returns one (``done`` False), to step from.
 
     ``env`` is first reset with the state's episode seeds (the scene is the seed's), then the
     physics and bookkeeping are set. ``env`` may be the env the state came from or another env
-    of the same task and batch size (any obs mode).
+    of the same task and batch size (any obs mode). ``rebuild=False`` keeps the scene where the
+    task would not rebuild it on a reset anyway (``reconfiguration_freq=0``): only right when
+    ``env`` was last rebuilt for these same seeds (then a restore costs a few ms instead of a
+    scene build, about 90 ms for a MiniHAB skill).
 
     Raises:
         ValueError: ``env`` is another task or batch size than the state's.
@@ -80,7 +83,7 @@ def restore_state(env: Any, state: SimState) -> TensorDictBase:
             f"cannot restore a state of {state.env_id!r} ({len(state.seeds)} sub-envs) into "
             f"{env.env_id!r} ({env.num_envs} sub-envs)"
         )
-    env.reset(seed=list(state.seeds) if env.num_envs > 1 else state.seeds[0])
+    env.reset(seed=list(state.seeds) if env.num_envs > 1 else state.seeds[0], reconfigure=rebuild)
     base = env.gym_env.unwrapped
     base.set_state_dict(copy.deepcopy(state.physics))
     base._elapsed_steps[:] = state.elapsed_steps.to(base._elapsed_steps.device)

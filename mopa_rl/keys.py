@@ -23,6 +23,8 @@ __all__ = [
     "ACTION_CHUNK_KEY",
     "ACTION_IS_PAD_KEY",
     "ACTION_KEY",
+    "DEMONSTRATOR_CHUNK_KEY",
+    "DEMONSTRATOR_CHUNK_STEPS_KEY",
     "DEPTH_KEY",
     "DONE_KEY",
     "EPISODE_SEED_KEY",
@@ -30,6 +32,8 @@ __all__ = [
     "IMAGE_KEY",
     "INFO_KEY",
     "INSTRUCTION_KEY",
+    "LABEL_CHUNK_IS_PAD_KEY",
+    "LABEL_CHUNK_KEY",
     "OBSERVATION_KEY",
     "OBSERVE_NEXT_KEY",
     "REWARD_KEY",
@@ -56,6 +60,18 @@ EPISODE_SEED_KEY: NestedKey = "episode_seed"
 #: read. ``False`` lets an env made with ``render_on_demand=True`` skip rendering its cameras for
 #: that step (the chunk executor knows: it reads the observation only when it replans).
 OBSERVE_NEXT_KEY: NestedKey = "observe_next"
+
+#: DAgger's chunk-consistent labels, written next to the simulator
+#: (:class:`mopa_rl.envs.minihab.demonstrator_label.DemonstratorLabel` with ``horizon=H``): the
+#: demonstrator's next ``H`` actions from the visited state ``float32 (B, H, A)`` (the last one
+#: repeated after its episode would have ended) and how many it played ``int64 (B,)``.
+DEMONSTRATOR_CHUNK_KEY: NestedKey = "demonstrator_chunk"
+DEMONSTRATOR_CHUNK_STEPS_KEY: NestedKey = "demonstrator_chunk_steps"
+#: Stored with appended buffer rows: the training chunk of the row ``float32 (T, H, A)`` and its
+#: padding ``bool (T, H)``. The row's own ``action`` chunk is built from the rows that follow;
+#: these replace it where the label came as a whole chunk (:mod:`mopa_rl.data.transforms`).
+LABEL_CHUNK_KEY: NestedKey = ("label", "chunk")
+LABEL_CHUNK_IS_PAD_KEY: NestedKey = ("label", "chunk_is_pad")
 
 REWARD_KEY: NestedKey = "reward"
 DONE_KEY: NestedKey = "done"

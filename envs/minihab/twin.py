@@ -69,10 +69,17 @@ class DemonstratorTwin:
     ) -> None:
         from .. import make_env  # the factory imports this package: resolved at call time
 
+        # The scene is rebuilt only when a state of another episode comes (a rebuild costs more
+        # than the whole play-out of a chunk): consecutive states of one episode share it.
         self.env = make_env(
-            env_id, num_envs=num_envs, obs_mode="state", max_episode_steps=max_episode_steps
+            env_id,
+            num_envs=num_envs,
+            obs_mode="state",
+            max_episode_steps=max_episode_steps,
+            reconfiguration_freq=0,
         )
         self.demonstrator = MiniHABDemonstrator(self.env, coach=coach)
+        self._built_for: tuple[int, ...] | None = None
 
     def play(self, state: SimState, steps: int, *, until_done: bool = True) -> Playout:
         """Restore ``state`` and let the demonstrator act for at most ``steps`` steps.
@@ -85,7 +92,8 @@ class DemonstratorTwin:
         """
         if steps < 1:
             raise ValueError(f"a play-out needs at least one step, got steps={steps}")
-        td = restore_state(self.env, state)
+        td = restore_state(self.env, state, rebuild=state.seeds != self._built_for)
+        self._built_for = state.seeds
         phase = self.demonstrator.phases()
         B = self.env.num_envs
         ended = torch.zeros(B, dtype=torch.bool)

@@ -39,6 +39,8 @@ from mopa_rl.data.transforms import EpisodeChunkTransform, InstructionTextTransf
 from mopa_rl.keys import (
     ACTION_KEY,
     FAIL_KEY,
+    LABEL_CHUNK_IS_PAD_KEY,
+    LABEL_CHUNK_KEY,
     STATE_KEY,
     SUCCESS_KEY,
     TERMINATED_KEY,
@@ -206,6 +208,39 @@ class DemoReplayBuffer(TensorDictReplayBuffer):
                 raise ValueError(f"append_episode: {key!r} has non-finite values")
         return int(td.shape[0])
 
+    def _label_chunks(self, td: TensorDictBase, t: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The training chunk of each appended row ``(T, H, A)`` and its padding ``(T, H)``: the
+        episode's given ``("label", "chunk")`` cut to the buffer's ``H``, or else the chunk of
+        its own next actions (what a demo row gets). Every appended row stores one, so the
+        shards of a session share one layout whichever labels their episodes came with."""
+        chunk = td.get(LABEL_CHUNK_KEY, None)
+        if chunk is None:
+            action = td.get(ACTION_KEY).float()
+            steps = torch.arange(t).unsqueeze(-1) + torch.arange(self.horizon)
+            return action[steps.clamp(max=t - 1)], steps > t - 1
+        want = (t, self.horizon, self.meta.action_dim)
+        pad = td.get(LABEL_CHUNK_IS_PAD_KEY, None)
+        if (
+            chunk.ndim != 3
+            or chunk.shape[0] != t
+            or chunk.shape[1] < self.horizon
+            or (chunk.shape[2] != self.meta.action_dim)
+        ):
+            raise ValueError(
+                f"append_episode: {LABEL_CHUNK_KEY!r} is {tuple(chunk.shape)}, expected (T, H', A) "
+                f"with T={t}, H' >= the buffer's horizon {self.horizon}, A={self.meta.action_dim} "
+                f"(at least {want})"
+            )
+        if pad is None or pad.dtype != torch.bool or tuple(pad.shape) != tuple(chunk.shape[:2]):
+            raise ValueError(
+                f"append_episode: {LABEL_CHUNK_KEY!r} needs {LABEL_CHUNK_IS_PAD_KEY!r} bool "
+                f"{tuple(chunk.shape[:2])}, got "
+                f"{None if pad is None else (pad.dtype, tuple(pad.shape))}"
+            )
+        if not torch.isfinite(chunk).all():
+            raise ValueError(f"append_episode: {LABEL_CHUNK_KEY!r} has non-finite values")
+        return chunk[:, : self.horizon].float().clone(), pad[:, : self.horizon].clone()
+
     def append_episode(
         self,
         td: TensorDictBase,
@@ -219,7 +254,10 @@ class DemoReplayBuffer(TensorDictReplayBuffer):
 
         ``td`` holds ``("observation", "image", <cam>)`` ``uint8 (T, 3, H, W)``,
         ``("observation", "state")`` ``(T, S)`` and ``"action"`` ``(T, A)`` (e.g. demonstrator
-        labels of visited states), optionally ``terminated``/``truncated``/``success``/``fail`` ``bool (T,)``.
+        labels of visited states), optionally ``terminated``/``truncated``/``success``/``fail`` ``bool (T,)``
+        and a label chunk per step (``("label", "chunk")`` ``(T, H', A)`` with ``H' >= H`` and
+        ``("label", "chunk_is_pad")`` ``bool (T, H')``: DAgger's chunk-consistent labels, which
+        sampled rows then train on instead of the chunk of the next rows' actions).
         Normalization statistics stay those of the converted demos.
         """
         if self._append_store is None:
@@ -227,6 +265,7 @@ class DemoReplayBuffer(TensorDictReplayBuffer):
                 "this demo buffer was opened without append_dir: appended rows would have nowhere to live"
             )
         t = self._check_append(td)
+        chunk, chunk_pad = self._label_chunks(td, t)
         storage: ShardedStorage = self.storage
         with self._replay_lock:
             if storage.free_rows() < t:
@@ -242,6 +281,8 @@ class DemoReplayBuffer(TensorDictReplayBuffer):
                 "instruction_id": self.instructions.index(instruction),
             }
             rows = episode_rows(images, td.get(STATE_KEY), td.get(ACTION_KEY), flags, **ids)
+            rows.set(LABEL_CHUNK_KEY, chunk)
+            rows.set(LABEL_CHUNK_IS_PAD_KEY, chunk_pad)
             # The table entry first: a row must never be visible before its episode is known.
             self.meta.episodes.add(
                 len(storage), t, ids["skill_id"], ids["instruction_id"], source, seed

@@ -50,6 +50,7 @@ class ShardedStorage(Storage):
         self._shards: list[TensorStorage] = list(shards)
         self._writable = last_writable
         self._views: dict[int, tuple[int, TensorDictBase]] = {}
+        self._common: tuple[tuple[int, ...] | None, list[NestedKey] | None] = (None, None)
 
     # -- shards -----------------------------------------------------------------------------
     @property
@@ -117,8 +118,25 @@ class ShardedStorage(Storage):
             self._views[s] = cached
         return cached[1]
 
+    def _common_keys(self) -> list[NestedKey] | None:
+        """The leaf keys every shard has, or ``None`` when all shards have the same keys.
+
+        Appended shards carry columns the converted demos lack (``("label", "chunk")``): a row
+        read spans shards, so it returns the common columns; :meth:`gather_present` reads the
+        others where they exist."""
+        n = tuple(len(s) for s in self._shards)
+        if self._common[0] != n:
+            filled = [i for i, rows in enumerate(n) if rows]  # an unwritten lazy shard has no keys
+            sets = [set(self._view(i).keys(True, True)) for i in filled] or [set()]
+            common = set.intersection(*sets)
+            self._common = (n, None if all(k == common for k in sets) else sorted(common, key=str))
+        return self._common[1]
+
     def _take(self, s: int, local: torch.Tensor) -> TensorDictBase:
         view = self._view(s)
+        common = self._common_keys() if len(self._shards) > 1 else None
+        if common is not None:
+            view = view.select(*common)
         for leaf in view.values(include_nested=True, leaves_only=True):
             prefetch_rows(leaf, local)  # all image reads in flight at once when not cached
         rows = local.numpy()
@@ -149,6 +167,25 @@ class ShardedStorage(Storage):
             else torch.cat(columns)[torch.cat([pos for _, pos, _ in parts]).argsort()]
         )
         return out.reshape(*index.shape, *out.shape[1:])
+
+    def gather_present(
+        self, key: NestedKey, index: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Column ``key`` at the rows of ``index`` ``(N,)`` whose shard has it: returns the mask
+        of those rows ``bool (N,)`` and their values ``(M, ...)`` in ``index`` order (``None``
+        when no row has it)."""
+        parts = self._split(index.reshape(-1))
+        mask = torch.zeros(index.numel(), dtype=torch.bool)
+        found = []
+        for s, pos, local in parts:
+            view = self._view(s)
+            if key in view.keys(True, True):
+                mask[pos] = True
+                found.append((pos, _gather_rows(view.get(key), local.numpy())))
+        if not found:
+            return mask, None
+        values = torch.cat([v for _, v in found])
+        return mask, values[torch.cat([p for p, _ in found]).argsort()]
 
     # -- TorchRL storage protocol -----------------------------------------------------------
     def set(self, cursor: Any, data: Any, *, set_cursor: bool = True) -> None:

@@ -11,7 +11,14 @@ from torchrl.envs.transforms import Transform
 from mopa_rl.data.metadata import EpisodeTable
 from mopa_rl.data.schema import EPISODE_ID_KEY, INSTRUCTION_ID_KEY, STEP_INDEX_KEY
 from mopa_rl.data.storage import ShardedStorage
-from mopa_rl.keys import ACTION_CHUNK_KEY, ACTION_IS_PAD_KEY, ACTION_KEY, INSTRUCTION_KEY
+from mopa_rl.keys import (
+    ACTION_CHUNK_KEY,
+    ACTION_IS_PAD_KEY,
+    ACTION_KEY,
+    INSTRUCTION_KEY,
+    LABEL_CHUNK_IS_PAD_KEY,
+    LABEL_CHUNK_KEY,
+)
 
 __all__ = ["EpisodeChunkTransform", "InstructionTextTransform"]
 
@@ -22,7 +29,9 @@ class EpisodeChunkTransform(Transform):
     Writes ``("vla_action", "chunk")`` ``float32 (B, H, D_a)`` and ``"action_is_pad"``
     ``bool (B, H)`` (True = padded). Steps past the episode's last action repeat it (as TorchRL's
     ``ActionChunkTransform`` pads) and are flagged; a chunk never reads the next episode. Only
-    the action column is read for the ``H`` rows, never their images.
+    the action column is read for the ``H`` rows, never their images. A row stored with a label
+    chunk of its own (``("label", "chunk")``, DAgger's chunk-consistent labels) gets that chunk
+    and its padding instead.
 
     Args:
         horizon: ``H``.
@@ -51,7 +60,16 @@ class EpisodeChunkTransform(Transform):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         rows, pad = self.chunk_rows(tensordict.get(EPISODE_ID_KEY), tensordict.get(STEP_INDEX_KEY))
-        tensordict.set(ACTION_CHUNK_KEY, self._storage.gather(ACTION_KEY, rows))
+        chunk = self._storage.gather(ACTION_KEY, rows)
+        # Rows stored with their own label chunk (appended DAgger rows, LABEL_CHUNK_KEY: the
+        # demonstrator's H-step play-out from that state) train on it instead.
+        first = rows[:, 0].contiguous()  # the sampled rows themselves
+        has, labelled = self._storage.gather_present(LABEL_CHUNK_KEY, first)
+        if labelled is not None:
+            _, label_pad = self._storage.gather_present(LABEL_CHUNK_IS_PAD_KEY, first)
+            chunk[has] = labelled[:, : self.horizon].to(chunk.dtype)
+            pad[has] = label_pad[:, : self.horizon]
+        tensordict.set(ACTION_CHUNK_KEY, chunk)
         tensordict.set(ACTION_IS_PAD_KEY, pad)
         return tensordict
 

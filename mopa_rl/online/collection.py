@@ -59,6 +59,9 @@ class EnvFactory:
     """The ``("info", ...)`` entries as ``(name, dtype)`` pairs (null: the skill's own)."""
     robot_mesh_keep: float | None = None
     """Render the robot from decimated meshes (:func:`mopa_rl.envs.make_env`); null: original."""
+    label_horizon: int = 1
+    """Also label each state with the demonstrator's next ``label_horizon`` actions from it
+    (chunk-consistent labels, played in a twin env); 1: one-step labels only."""
 
     def __call__(self) -> Any:
         from torchrl.envs import Compose, InitTracker, TransformedEnv
@@ -79,7 +82,7 @@ class EnvFactory:
         if self.label:
             from mopa_rl.envs.minihab.demonstrator_label import DemonstratorLabel
 
-            transforms.append(DemonstratorLabel(coach=self.coach))
+            transforms.append(DemonstratorLabel(coach=self.coach, horizon=self.label_horizon))
         return TransformedEnv(env, Compose(*transforms))
 
 
@@ -129,6 +132,7 @@ def make_collector(
     coach: bool = False,
     workers: int | None = None,
     robot_mesh_keep: float | None = None,
+    label_horizon: int = 1,
 ) -> Any:
     """A collector yielding batches of ``episodes`` complete trajectories, forever.
 
@@ -150,6 +154,8 @@ def make_collector(
             (one per usable core, at most one per slot); with ``kind="ray"`` one per slot (the
             cluster's cores are not this machine's).
         robot_mesh_keep: render the robot from decimated meshes (about 2x cheaper cameras).
+        label_horizon: with ``label``, also the demonstrator's next ``label_horizon`` actions
+            from every visited state (``"demonstrator_chunk"``; 1: one-step labels only).
     """
     if kind in ("sync", "async"):
         # Spawned workers receive the policy's storages; the default file-descriptor strategy
@@ -168,6 +174,7 @@ def make_collector(
         coach=coach,
         single=kind == "single",
         robot_mesh_keep=robot_mesh_keep,
+        label_horizon=label_horizon,
     )
     if kind == "ray":
         return _ray_collector(factories, policy, episodes, frames_per_batch, ray_address)
@@ -206,6 +213,7 @@ def worker_factories(
     coach: bool = False,
     single: bool = False,
     robot_mesh_keep: float | None = None,
+    label_horizon: int = 1,
 ) -> list[WorkerEnvFactory]:
     """One env factory per worker process: the ``skills x workers_per_skill`` slots dealt round
     robin (worker ``w`` gets slots ``w, w + workers, ...``), each slot with its own episode seed
@@ -226,6 +234,7 @@ def worker_factories(
             coach=coach,
             info_keys=info_keys,
             robot_mesh_keep=robot_mesh_keep,
+            label_horizon=label_horizon,
         )
         for i in range(workers_per_skill)
         for j, skill in enumerate(skills)

@@ -7,7 +7,7 @@ Each iteration ``k = 1..K``:
    whose weights were pushed from the learner with ``collector.update_policy_weights_``;
 2. stage what was collected to ``OUT/iter_k/rollouts`` (atomically), then append it to the
    memory-mapped replay buffer: every visited state with the demonstrator's label
-   (``labels="demonstrator"``), or the successful episodes with their own actions (``labels="self"``);
+   (``labels="demonstrator"``; ``"demonstrator_chunk"``: with its whole next-H-step chunk), or the successful episodes with their own actions (``labels="self"``);
 3. train ``train_steps`` more steps on demos + appended episodes (:func:`mopa_rl.train.loop.fit`),
    checkpoint (``OUT/train/checkpoints``);
 4. evaluate with the paper's protocol on the same held-out seeds every iteration
@@ -50,7 +50,7 @@ from mopa_rl.train.schedule import WarmupCosine
 from .best import BEST_LINK, best_index, keep_best, patience_exhausted, prune_kept, score
 from .collection import make_collector, split_trajectories
 from .mixture import MixturePolicy
-from .rollouts import load_rollouts, skill_of, stage_rollouts
+from .rollouts import LABELS, load_rollouts, skill_of, stage_rollouts
 from .state import BestRecord, DaggerState, IterationRecord, write_json
 
 __all__ = ["DaggerConfig", "beta_at", "run_dagger"]
@@ -76,9 +76,12 @@ class DaggerConfig:
     stand pose counts as standing (the exact demonstrator backs up and re-enters, a manoeuvre the
     demos never show). Also acts for the demonstrator's share of the mixture."""
     labels: str = "demonstrator"
-    """demonstrator (DAgger: every visited state, the demonstrator's action) | self (successful
-    episodes, own actions). ``expert``, the old spelling of ``demonstrator``, still works (with a
-    warning)."""
+    """demonstrator (DAgger: every visited state, the demonstrator's one-step action; a training
+    chunk is then the labels of the states the learner visited next) | demonstrator_chunk (every
+    visited state with the demonstrator's own next H actions from it, played out in a twin env
+    restored to that state: chunks some demonstrator did produce; about 0.08 s more per frame on
+    one core) | self (successful episodes, own actions). ``expert``, the old spelling of
+    ``demonstrator``, still works (with a warning)."""
     train_steps: int = 300
     """Optimizer steps per iteration."""
     appended_fraction: float = 0.5
@@ -167,8 +170,8 @@ class DaggerRun:
         if cfg.labels == "expert":  # the demonstrators' old name
             renamed("labels=expert", "labels=demonstrator")
             cfg.labels = "demonstrator"
-        if cfg.labels not in ("demonstrator", "self"):
-            raise ValueError(f"labels must be 'demonstrator' or 'self', got {cfg.labels!r}")
+        if cfg.labels not in LABELS:
+            raise ValueError(f"labels must be one of {list(LABELS)}, got {cfg.labels!r}")
         if cfg.iterations < 1 or cfg.episodes_per_skill < 1 or cfg.train_steps < 1:
             raise ValueError(
                 "iterations, episodes_per_skill and train_steps must be >= 1, got "
@@ -363,6 +366,8 @@ class DaggerRun:
             coach=self.cfg.coach,
             workers=self.cfg.workers,
             robot_mesh_keep=self.cfg.robot_mesh_keep,
+            # chunk labels as long as the chunks the policy trains on
+            label_horizon=run.buffer.horizon if self.cfg.labels == "demonstrator_chunk" else 1,
         )
         # One iterator for the whole run: a collector's trajectory iterator does not restart.
         self.batches = iter(collector)

@@ -17,12 +17,24 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from mopa_rl.keys import ACTION_KEY, STATE_KEY, image_key
+from mopa_rl.keys import (
+    ACTION_KEY,
+    DEMONSTRATOR_CHUNK_KEY,
+    DEMONSTRATOR_CHUNK_STEPS_KEY,
+    LABEL_CHUNK_IS_PAD_KEY,
+    LABEL_CHUNK_KEY,
+    STATE_KEY,
+    image_key,
+)
 
 from .collection import Trajectory
 from .mixture import BY_DEMONSTRATOR_KEY, DEMONSTRATOR_ACTION_KEY
 
-__all__ = ["StagedEpisode", "load_rollouts", "stage_rollouts", "to_buffer_episode"]
+__all__ = ["LABELS", "StagedEpisode", "load_rollouts", "stage_rollouts", "to_buffer_episode"]
+
+#: What a staged state is labelled with: the demonstrator's action, that plus its next-H-step
+#: chunk from the state, or the rollout's own action (successful episodes only).
+LABELS = ("demonstrator", "demonstrator_chunk", "self")
 
 _FLAGS = ("terminated", "truncated", "success", "fail")
 
@@ -45,16 +57,28 @@ def to_buffer_episode(traj: Trajectory, cameras: Sequence[str], labels: str) -> 
     """The rows the buffer stores for ``traj`` (batch ``(T,)``).
 
     ``labels="demonstrator"``: each visited state with the demonstrator's action for it (DAgger);
+    ``"demonstrator_chunk"``: also with the demonstrator's own next ``H`` actions from it
+    (``("label", "chunk")`` and its padding, which training then uses as the state's chunk);
     ``"self"``: with the action the rollout executed (self-imitation of successful episodes).
     Flags are the step's outcomes (``("next", flag)``), as in the MS-HAB format.
     """
-    if labels not in ("demonstrator", "self"):
-        raise ValueError(f"labels must be 'demonstrator' or 'self', got {labels!r}")
+    if labels not in LABELS:
+        raise ValueError(f"labels must be one of {list(LABELS)}, got {labels!r}")
     d = traj.data
-    action = d.get(DEMONSTRATOR_ACTION_KEY if labels == "demonstrator" else ACTION_KEY)
+    action = d.get(ACTION_KEY if labels == "self" else DEMONSTRATOR_ACTION_KEY)
     out = TensorDict(
         {STATE_KEY: d.get(STATE_KEY), ACTION_KEY: action.float()}, batch_size=[traj.length]
     )
+    if labels == "demonstrator_chunk":
+        chunk = d.get(DEMONSTRATOR_CHUNK_KEY, None)
+        if chunk is None:
+            raise KeyError(
+                f"labels='demonstrator_chunk' needs {DEMONSTRATOR_CHUNK_KEY!r} in the rollouts: "
+                "collect with label_horizon=H (the collector's DemonstratorLabel(horizon=H))"
+            )
+        steps = d.get(DEMONSTRATOR_CHUNK_STEPS_KEY).reshape(traj.length, 1)
+        out.set(LABEL_CHUNK_KEY, chunk.float())
+        out.set(LABEL_CHUNK_IS_PAD_KEY, torch.arange(chunk.shape[1]) >= steps)
     for cam in cameras:
         out.set(image_key(cam), d.get(image_key(cam)))
     for flag in _FLAGS:
@@ -69,9 +93,9 @@ def stage_rollouts(
     cameras: Sequence[str],
     labels: str,
 ) -> list[StagedEpisode]:
-    """Write the episodes to keep (all with ``labels="demonstrator"``; the successful ones with
+    """Write the episodes to keep (all with demonstrator labels; the successful ones with
     ``"self"``) to ``path`` atomically; returns their records."""
-    keep = [t for t in trajectories if labels == "demonstrator" or t.success]
+    keep = [t for t in trajectories if labels != "self" or t.success]
     episodes, rows, start = [], [], 0
     for t in keep:
         rows.append(to_buffer_episode(t, cameras, labels))

@@ -28,6 +28,8 @@ from mopa_rl.keys import (
     DONE_KEY,
     FAIL_KEY,
     INSTRUCTION_KEY,
+    LABEL_CHUNK_IS_PAD_KEY,
+    LABEL_CHUNK_KEY,
     STATE_KEY,
     SUCCESS_KEY,
     TERMINATED_KEY,
@@ -281,6 +283,56 @@ def test_appended_episodes_are_sampled_persisted_and_kept_out_of_the_cache(
         bad = _episode_td(2, 1.0)
         bad.set(STATE_KEY, torch.zeros(2, 41))
         reopened.append_episode(bad, skill="x", instruction="y")
+
+
+def test_appended_rows_with_a_label_chunk_train_on_it_and_demo_rows_on_their_next_actions(
+    suite: dict, tmp_path: Path
+) -> None:
+    kw = {"cache_dir": suite["cache"], "horizon": 3, "batch_size": 4000, "progress": False}
+    buf = make_demo_buffer(suite["root"], append_dir=tmp_path / "dagger", **kw)
+    td = _episode_td(4, 100.0)
+    # each step's label chunk is H' = 5 actions (longer than H = 3: the first 3 are used);
+    # values 1000 * step + k, the last step's chunk padded after its first action
+    label = (1000.0 * torch.arange(4)[:, None] + torch.arange(5)).unsqueeze(-1).expand(4, 5, 11)
+    pad = torch.zeros(4, 5, dtype=torch.bool)
+    pad[3, 1:] = True
+    td.set(LABEL_CHUNK_KEY, label.contiguous())
+    td.set(LABEL_CHUNK_IS_PAD_KEY, pad)
+    chunked = buf.append_episode(td, skill="dagger/pick", instruction="pick")
+    plain = buf.append_episode(_episode_td(3, 200.0), skill="dagger/pick", instruction="pick")
+    s = buf.sample()
+    ids, steps = s.get(EPISODE_ID_KEY), s.get(STEP_INDEX_KEY)
+    chunk, is_pad = s.get(ACTION_CHUNK_KEY)[..., 0], s.get(ACTION_IS_PAD_KEY)
+    mine = ids == chunked
+    assert torch.equal(chunk[mine], 1000.0 * steps[mine, None] + torch.arange(3))
+    assert torch.equal(is_pad[mine], pad[steps[mine], :3])
+    # an appended episode without one: the chunk of its own next actions, padded at its end
+    other = ids == plain
+    want = torch.minimum(steps[other, None] + torch.arange(3), torch.tensor(2)) + 200.0
+    assert torch.equal(chunk[other], want) and torch.equal(
+        is_pad[other], steps[other, None] + torch.arange(3) > 2
+    )
+    demo = ids < 5  # demo rows: their next rows' actions, as without appended shards
+    assert torch.equal(s.get(ACTION_KEY)[demo], s.get(ACTION_CHUNK_KEY)[demo][:, 0])
+    assert set(s.keys(True, True)) == set(
+        make_demo_buffer(suite["root"], **kw).sample().keys(True, True)
+    )
+    reopened = make_demo_buffer(suite["root"], append_dir=tmp_path / "dagger", **kw)
+    r = reopened.sample()
+    again = r.get(EPISODE_ID_KEY) == chunked
+    assert torch.equal(
+        r.get(ACTION_CHUNK_KEY)[again][..., 0],
+        1000.0 * r.get(STEP_INDEX_KEY)[again, None] + torch.arange(3),
+    )
+    short = _episode_td(4, 1.0)
+    short.set(LABEL_CHUNK_KEY, torch.zeros(4, 2, 11))
+    short.set(LABEL_CHUNK_IS_PAD_KEY, torch.zeros(4, 2, dtype=torch.bool))
+    with pytest.raises(ValueError, match=r"H' >= the buffer's horizon 3"):
+        buf.append_episode(short, skill="dagger/pick", instruction="pick")
+    no_pad = _episode_td(4, 1.0)
+    no_pad.set(LABEL_CHUNK_KEY, torch.zeros(4, 3, 11))
+    with pytest.raises(ValueError, match="chunk_is_pad"):
+        buf.append_episode(no_pad, skill="dagger/pick", instruction="pick")
 
 
 @pytest.mark.parametrize("sampling", ["uniform", "skill_balanced"])

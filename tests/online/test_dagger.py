@@ -17,7 +17,17 @@ from tensordict import TensorDict
 
 from mopa_rl.checkpoints import resolve
 from mopa_rl.envs.minihab.demo_generation import DemoJob, generate_demos
-from mopa_rl.keys import ACTION_KEY, STATE_KEY, image_key
+from mopa_rl.keys import (
+    ACTION_CHUNK_KEY,
+    ACTION_IS_PAD_KEY,
+    ACTION_KEY,
+    DEMONSTRATOR_CHUNK_KEY,
+    DEMONSTRATOR_CHUNK_STEPS_KEY,
+    LABEL_CHUNK_IS_PAD_KEY,
+    LABEL_CHUNK_KEY,
+    STATE_KEY,
+    image_key,
+)
 from mopa_rl.online.best import keep_best
 from mopa_rl.online.collection import Trajectory
 from mopa_rl.online.dagger import DaggerConfig, DaggerRun, beta_at, run_dagger
@@ -71,6 +81,25 @@ def test_staging_keeps_demonstrator_labels_or_successful_own_actions(tmp_path: P
     assert not (tmp_path / "s.tmp").exists()
     with pytest.raises(ValueError, match="matches 0 of the skills"):
         stage_rollouts(tmp_path / "x", trajs, ["MiniHAB-OpenDrawer-v0"], CAMS, "demonstrator")
+
+
+def test_chunk_labels_are_staged_with_their_padding_and_needed_when_asked(tmp_path: Path) -> None:
+    traj = _trajectory(5, True)
+    chunk = torch.rand(5, 4, 11)
+    traj.data.set(DEMONSTRATOR_CHUNK_KEY, chunk)
+    # the last two states: the demonstrator's episode would end within the chunk
+    traj.data.set(DEMONSTRATOR_CHUNK_STEPS_KEY, torch.tensor([4, 4, 4, 2, 1]))
+    rows = to_buffer_episode(traj, CAMS, "demonstrator_chunk")
+    assert torch.equal(rows[ACTION_KEY], traj.data[DEMONSTRATOR_ACTION_KEY])
+    assert torch.equal(rows[LABEL_CHUNK_KEY], chunk)
+    pad = rows[LABEL_CHUNK_IS_PAD_KEY]
+    assert pad.dtype == torch.bool and pad.sum(-1).tolist() == [0, 0, 0, 2, 3]
+    assert pad[3].tolist() == [False, False, True, True]
+    staged = stage_rollouts(tmp_path / "c", [traj], [SKILL], CAMS, "demonstrator_chunk")
+    data, _ = load_rollouts(tmp_path / "c")
+    assert staged[0].length == 5 and torch.equal(data[LABEL_CHUNK_KEY], chunk)
+    with pytest.raises(KeyError, match="collect with label_horizon=H"):
+        to_buffer_episode(_trajectory(5, True), CAMS, "demonstrator_chunk")
 
 
 def test_rollouts_staged_before_the_rename_still_load(tmp_path: Path) -> None:
@@ -201,6 +230,46 @@ def test_dagger_iterations_grow_the_buffer_with_demonstrator_labels_and_resume(
     run_dagger(_config(run, out, 2))
     assert json.loads((out / "appended.json").read_text()) == {"episodes": 2, "dirty": False}
     assert (out / "success_curve.png").exists() is False  # the script draws it, not the library
+
+
+@pytest.mark.sim
+@pytest.mark.render
+@pytest.mark.slow
+def test_dagger_with_chunk_labels_trains_on_the_demonstrators_chunks(
+    imitation_run: tuple[Path, Path], tmp_path: Path
+) -> None:
+    from mopa_rl.data import make_demo_buffer
+
+    run, cache = imitation_run
+    out = tmp_path / "chunks"
+    # beta 0: the learner drives, so the labelled states are its own
+    cfg = replace(_config(run, out, 1), labels="demonstrator_chunk", beta0=0.0)
+    run_dagger(cfg)
+    data, episodes = load_rollouts(out / "iter_1" / "rollouts")
+    assert episodes and all(e.demonstrator_share == 0.0 for e in episodes)
+    chunk, pad = data[LABEL_CHUNK_KEY], data[LABEL_CHUNK_IS_PAD_KEY]
+    assert chunk.shape == (data.shape[0], 4, 11)  # H = the policy's chunk length
+    # a chunk starts with the state's one-step label (up to a restore's float rounding) ...
+    torch.testing.assert_close(chunk[:, 0], data[ACTION_KEY], atol=1e-3, rtol=0)
+    # ... and, in the last states of a 12-step episode, pads what lies past the time limit
+    full = [e for e in episodes if e.length == 12]
+    assert full, [e.length for e in episodes]
+    assert pad[full[0].start + 11].tolist() == [False, True, True, True]
+    assert pad[full[0].start + 8].tolist() == [False] * 4
+    demo_rows = len(make_demo_buffer(run.parent / "demos", cache_dir=cache, progress=False))
+    grown = make_demo_buffer(
+        run.parent / "demos",
+        cache_dir=cache,
+        append_dir=out / "appended",
+        batch_size=256,
+        appended_fraction=0.5,
+        progress=False,
+    )
+    s = grown.sample()
+    online = s["index"] >= demo_rows
+    staged = s["index"][online] - demo_rows
+    assert online.any() and torch.equal(s[ACTION_CHUNK_KEY][online], chunk[staged])
+    assert torch.equal(s[ACTION_IS_PAD_KEY][online], pad[staged])
 
 
 @pytest.mark.sim
