@@ -93,6 +93,11 @@ class DaggerConfig:
     checkpoint, i.e. its schedule is continued rather than restarted at its peak). The fine-tuning
     also continues the checkpoint's AdamW moments and EMA weights."""
     warmup_steps: int = 20
+    continue_optimizer: bool = True
+    """Start the fine-tuning from the checkpoint's AdamW moments (false: fresh moments, whose
+    first updates are about lr per parameter whatever the gradient)."""
+    continue_ema: bool = True
+    """Start the EMA from the checkpoint's EMA weights (false: from its training weights)."""
     workers_per_skill: int = 1
     """Env slots per skill (simulations of that skill running side by side)."""
     workers: int | None = None
@@ -256,7 +261,7 @@ class DaggerRun:
                 )
             run.load(Path(last))
         else:
-            run.start_from(start)
+            run.start_from(start, optimizer=self.cfg.continue_optimizer, ema=self.cfg.continue_ema)
         return run
 
     # -- bookkeeping ------------------------------------------------------------------------

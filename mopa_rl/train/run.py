@@ -178,29 +178,32 @@ class TrainingRun:
         self.ema.n_averaged.fill_(int(ema["n_averaged"]))
         return True
 
-    def start_from(self, ckpt: Path) -> None:
+    def start_from(self, ckpt: Path, *, optimizer: bool = True, ema: bool = True) -> None:
         """Continue another run's training in this one (fine-tuning, DAgger): its weights, its EMA
         weights and its AdamW moments, with this run's own schedule, data stream and step 0.
 
         The moments matter: a fresh AdamW's first updates are about ``lr`` per parameter whatever
         the gradient (bias-corrected ``m / sqrt(v)`` is close to +-1), which knocks a converged
-        policy off before the fine-tuning data can steer it.
+        policy off before the fine-tuning data can steer it. ``optimizer=False`` starts fresh
+        moments anyway (to compare); ``ema=False`` starts the average from the checkpoint's
+        training weights rather than its EMA weights.
         """
         if self.fsdp:
             raise ValueError("start_from is not supported with train.distributed=fsdp")
         from safetensors.torch import load_file
 
         self.policy.load_state_dict(load_file(ckpt / WEIGHTS), strict=True)
-        try:
-            self.optimizer.load_state_dict(load_trainer_state(ckpt)["optimizer"])
-        except (ValueError, KeyError) as err:
-            raise ValueError(
-                f"{ckpt / 'trainer_state.pt'}: its optimizer state does not fit this model "
-                f"(another model config or optim.backbone_lr split?): {err}"
-            ) from err
+        if optimizer:
+            try:
+                self.optimizer.load_state_dict(load_trainer_state(ckpt)["optimizer"])
+            except (ValueError, KeyError) as err:
+                raise ValueError(
+                    f"{ckpt / 'trainer_state.pt'}: its optimizer state does not fit this model "
+                    f"(another model config or optim.backbone_lr split?): {err}"
+                ) from err
         self._apply_configured_schedule()
-        if self.ema is not None and not self._load_ema(ckpt):
-            # No EMA in the checkpoint: average from its weights on.
+        if self.ema is not None and not (ema and self._load_ema(ckpt)):
+            # No EMA wanted or none in the checkpoint: average from its weights on.
             self.ema.module.load_state_dict(self.policy.state_dict(), strict=True)
 
     def _apply_configured_schedule(self) -> None:

@@ -5,6 +5,7 @@ share of collection time spent in policy inference.
     python scripts/bench/online.py checkpoint=runs/tiny workers=[1,2] frames=600
     python scripts/bench/online.py suite=MiniHAB-SetTable workers=[2,7] frames=1400   # all skills
     python scripts/bench/online.py suite=MiniHAB-SetTable workers=[2,7] obs_mode=state beta=1
+    python scripts/bench/online.py workers=[1] label_horizon=4                 # chunk-consistent labels
     python scripts/bench/online.py workers=[] eval_episodes=4 n_exec=[1,2,4]   # cameras on demand
     python scripts/bench/online.py workers=[] eval_episodes=4 free_policy=true # ... and with no model call
 
@@ -66,6 +67,9 @@ class BenchOnlineConfig:
     executor, env and cameras; no model call): the speed-up rendering on demand alone allows."""
     eval_repeats: int = 1
     """(3): alternating timings of each setting (the median is reported)."""
+    label_horizon: int = 1
+    """(1), (2): the labeller's chunk (DaggerConfig labels=demonstrator_chunk: 4, the policy's
+    H); 1: one-step labels. Compare two runs for the cost of chunk-consistent labels."""
     out: str = "bench_out/online"
 
 
@@ -132,13 +136,20 @@ def _measure(cfg: BenchOnlineConfig) -> list[dict[str, Any]]:
             workers=workers,
             obs_mode=cfg.obs_mode,
             max_steps=cfg.max_steps,
+            label_horizon=cfg.label_horizon,
         )
         try:
             fps, n = _frames_per_s(collector, cfg.frames)
         finally:
             collector.shutdown()
         rows.append(
-            {"collector": "MultiSyncCollector", "workers": workers, "frames": n, "fps": fps}
+            {
+                "collector": "MultiSyncCollector",
+                "workers": workers,
+                "label_horizon": cfg.label_horizon,
+                "frames": n,
+                "fps": fps,
+            }
         )
         print(f"[bench_online] {workers} worker(s): {fps:.1f} frames/s", flush=True)
     if cfg.suite is None:
@@ -159,6 +170,7 @@ def _in_process(cfg: BenchOnlineConfig) -> dict[str, Any]:
         kind="single",
         obs_mode=cfg.obs_mode,
         max_steps=cfg.max_steps,
+        label_horizon=cfg.label_horizon,
     )
     try:
         t0 = time.perf_counter()
@@ -172,6 +184,7 @@ def _in_process(cfg: BenchOnlineConfig) -> dict[str, Any]:
     return {
         "collector": "Collector (in-process)",
         "workers": 0,
+        "label_horizon": cfg.label_horizon,
         "frames": n,
         "fps": fps,
         "inference_share": share,
@@ -298,8 +311,13 @@ def main(cfg: Any) -> None:
     )
     where = f"{bench.suite} (one slot per skill)" if bench.suite else bench.skill
     lines = [
-        f"{acting} acting (beta={bench.beta}), {where}, {bench.obs_mode}, CPU "
-        f"({usable_cpus()} usable cores):",
+        f"{acting} acting (beta={bench.beta}), {where}, {bench.obs_mode}, "
+        + (
+            "one-step labels"
+            if bench.label_horizon == 1
+            else f"{bench.label_horizon}-step chunk labels"
+        )
+        + f", CPU ({usable_cpus()} usable cores):",
         "",
         f"| collector | workers | frames/s | vs {base_workers} worker(s) | inference share |",
         "|---|---|---|---|---|",

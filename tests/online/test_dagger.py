@@ -352,6 +352,12 @@ def test_dagger_continues_the_checkpoints_weights_moments_and_learning_rate(
     assert run.optimizer.param_groups[0]["lr"] == pytest.approx(first)
     assert run.step == 0
 
+    # continue_optimizer=false: the same weights with fresh AdamW moments
+    fresh = TrainingRun(tc, init_distributed("cpu"), out / "fresh")
+    fresh.start_from(ckpt, optimizer=False)
+    assert fresh.optimizer.state_dict()["state"] == {}
+    assert all(torch.equal(v, weights[k]) for k, v in fresh.policy.state_dict().items())
+
 
 @pytest.mark.sim
 @pytest.mark.render

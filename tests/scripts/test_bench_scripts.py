@@ -92,6 +92,26 @@ def test_bench_online_evaluation_loop_smoke(tmp_path: Path) -> None:
 
 
 @pytest.mark.sim
+@pytest.mark.slow
+def test_bench_online_times_collection_with_chunk_labels(tmp_path: Path) -> None:
+    out = tmp_path / "online"
+    _run(
+        "bench/online.py",
+        "workers=[1]",
+        "frames=10",
+        "max_steps=8",
+        "obs_mode=state",
+        "beta=1",
+        "label_horizon=4",
+        f"out={out}",
+    )
+    rows = json.loads((out / "bench_online.json").read_text())
+    assert [r["workers"] for r in rows] == [1, 0]
+    assert all(r["label_horizon"] == 4 and r["fps"] > 0 for r in rows)
+    assert "4-step chunk labels" in (out / "bench_online.md").read_text()
+
+
+@pytest.mark.sim
 @pytest.mark.render
 def test_show_env_writes_the_camera_strip_and_video(tmp_path: Path) -> None:
     out = tmp_path / "show"
