@@ -2,12 +2,15 @@
 
     python scripts/takeover.py checkpoint=RUN_DIR suite=MiniHAB-SetTable episodes=20 every=20 out=DIR
     python scripts/takeover.py checkpoint=RUN_DIR suite=MiniHAB-OpenDrawer-v0 coach=true out=DIR
+    python scripts/takeover.py checkpoint=RUN_DIR budget=full out=DIR   # a whole episode from each state
     python scripts/takeover.py policy=demonstrator suite=MiniHAB-Pick episodes=5 out=DIR   # sanity row
 
 The checkpoint runs ``episodes`` held-out episodes per skill of ``split`` (``val`` by default: this
 is a development diagnostic) exactly as scripts/evaluate.py runs them. Every ``every`` steps the
 simulator state is saved and the demonstrator (the coaching one with ``coach=true``, DAgger's
-labeller with the same option) plays from it in a twin env until the episode would end. DAgger's
+labeller with the same option) plays from it in a twin env until the episode would end
+(``budget=remaining``) or for a whole ``max_steps`` more (``budget=full``: recovering at all,
+whatever time the learner had already spent). DAgger's
 labels are only as good as the demonstrator's recoveries from the learner's states: a low
 ``takeover, failed episodes`` column means labelling more of those states teaches little.
 Writes DIR/takeover.json (summary per skill, by demonstrator phase and stretch of the episode, every
@@ -28,6 +31,7 @@ from mopa_rl.checkpoints import resolve
 from mopa_rl.eval.protocol import episode_plan, suite_skills
 from mopa_rl.eval.runner import PolicySpec
 from mopa_rl.eval.takeover import (
+    BUDGETS,
     run_takeovers_parallel,
     summarize_takeovers,
     takeover_table,
@@ -53,6 +57,9 @@ class TakeoverConfig:
     max_steps: int = 200
     coach: bool = False
     """The coaching demonstrator takes over (as DAgger's labeller with coach=true)."""
+    budget: str = "remaining"
+    """remaining: a takeover has the steps the learner's episode has left (can it still finish
+    in time?) | full: a whole max_steps from the probed state (can it recover at all?)."""
     workers: int = 2
     ema: bool = True
     n_exec: int | None = None
@@ -76,6 +83,8 @@ def _policy(cfg: TakeoverConfig) -> PolicySpec:
 def main(dcfg: Any) -> None:
     cfg: TakeoverConfig = OmegaConf.to_object(dcfg)
     check_eval_split(cfg.split)
+    if cfg.budget not in BUDGETS:
+        raise ValueError(f"budget must be one of {list(BUDGETS)}, got {cfg.budget!r}")
     if cfg.every < 1 or cfg.episodes < 1:
         raise ValueError(
             f"every and episodes must be >= 1, got every={cfg.every}, episodes={cfg.episodes}"
@@ -83,7 +92,13 @@ def main(dcfg: Any) -> None:
     spec = _policy(cfg)  # a bad checkpoint fails before any episode runs
     plan = episode_plan(suite_skills(cfg.suite), 1, cfg.episodes, split=cfg.split)
     episodes = run_takeovers_parallel(
-        plan, spec, workers=cfg.workers, every=cfg.every, max_steps=cfg.max_steps, coach=cfg.coach
+        plan,
+        spec,
+        workers=cfg.workers,
+        every=cfg.every,
+        max_steps=cfg.max_steps,
+        coach=cfg.coach,
+        budget=cfg.budget,
     )
     meta = {
         "policy": cfg.policy,
@@ -94,6 +109,7 @@ def main(dcfg: Any) -> None:
         "every": cfg.every,
         "max_steps": cfg.max_steps,
         "coach": cfg.coach,
+        "budget": cfg.budget,
         "seeds": [e.seed for e in plan if e.skill == plan[0].skill],
     }
     path = write_takeovers(Path(cfg.out), episodes, meta)

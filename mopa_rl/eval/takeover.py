@@ -35,6 +35,7 @@ from .intervals import wilson_interval
 from .runner import EpisodeSpec, PolicySpec, _chunks, _load_actor, run_episodes
 
 __all__ = [
+    "BUDGETS",
     "TakeoverEpisode",
     "TakeoverPoint",
     "run_takeovers",
@@ -43,6 +44,10 @@ __all__ = [
     "takeover_table",
     "write_takeovers",
 ]
+
+
+#: How many steps a takeover may play: what the learner's episode has left, or a whole episode.
+BUDGETS = ("remaining", "full")
 
 
 @dataclass(frozen=True)
@@ -87,19 +92,25 @@ def run_takeovers(
     max_steps: int = 200,
     n_exec: int | None = None,
     coach: bool = False,
+    budget: str = "remaining",
 ) -> list[TakeoverEpisode]:
     """Run ``episodes`` with ``policy`` (``None``: the demonstrator itself, a sanity row) in this
     process, probing a takeover every ``every`` steps (at steps 0, every, 2 every, ... while the
     learner's episode runs). ``coach``: the coaching demonstrator takes over (DAgger's labeller
-    with ``coach=true``).
+    with ``coach=true``). ``budget``: ``"remaining"``, the takeover has the steps the learner's
+    episode has left (can it still finish in time?); ``"full"``, a whole ``max_steps`` from the
+    probed state (can it recover at all, however late the state?).
 
     Raises:
-        ValueError: ``every < 1``.
+        ValueError: ``every < 1`` or another ``budget``.
     """
     if every < 1:
         raise ValueError(
             f"every must be at least 1 (a takeover every N learner steps), got {every}"
         )
+    if budget not in BUDGETS:
+        raise ValueError(f"budget must be one of {list(BUDGETS)}, got {budget!r}")
+    full = budget == "full"
     from mopa_rl.envs.minihab.twin import DemonstratorTwin  # the simulator: imported where used
     from mopa_rl.envs.sim_state import save_state
 
@@ -110,10 +121,10 @@ def run_takeovers(
         if t % every:
             return
         if spec.skill not in twins:
-            twins[spec.skill] = DemonstratorTwin(
-                spec.skill, max_episode_steps=max_steps, coach=coach
-            )
-        out = twins[spec.skill].play(save_state(env), max_steps - t)
+            # with the full budget the twin's time limit lies a whole episode past any probe
+            limit = 2 * max_steps if full else max_steps
+            twins[spec.skill] = DemonstratorTwin(spec.skill, max_episode_steps=limit, coach=coach)
+        out = twins[spec.skill].play(save_state(env), max_steps if full else max_steps - t)
         point = TakeoverPoint(t, out.phase[0], bool(out.success[0]), int(out.steps[0]))
         probed.setdefault((spec.skill, spec.seed), []).append(point)
 
@@ -147,10 +158,11 @@ def run_takeovers_parallel(
     every: int,
     max_steps: int = 200,
     coach: bool = False,
+    budget: str = "remaining",
 ) -> list[TakeoverEpisode]:
     """:func:`run_takeovers` over ``workers`` processes (each loads the policy once per task);
     results in the input order."""
-    kwargs = {"every": every, "max_steps": max_steps, "coach": coach}
+    kwargs = {"every": every, "max_steps": max_steps, "coach": coach, "budget": budget}
     if workers <= 1:
         return _worker(policy_spec, list(episodes), kwargs, torch.get_num_threads())
     threads = max(1, (os.cpu_count() or 1) // workers)

@@ -102,6 +102,22 @@ def test_the_demonstrator_taking_over_from_its_own_states_finishes_as_it_did() -
     assert ep.points[0].phase != ep.points[-1].phase  # the phase machine moved on
 
 
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_full_budget_separates_recovering_from_finishing_in_time() -> None:
+    # A time limit 5 steps short of what the demonstrator needs (101 steps on this seed): from
+    # its own states it can never finish in time, but with a whole episode from any state after
+    # the first it does (91 steps from step 10 = the 101 it needs).
+    spec = [EpisodeSpec(PICK, 0, 11)]
+    (short,) = run_takeovers(spec, None, every=10, max_steps=96)
+    (full,) = run_takeovers(spec, None, every=10, max_steps=96, budget="full")
+    assert not short.success and not any(p.success for p in short.points)
+    assert [p.success for p in full.points] == [False] + [True] * 9
+    assert [p.steps for p in full.points[1:]] == [101 - p.step for p in full.points[1:]]
+    with pytest.raises(ValueError, match="budget must be one of"):
+        run_takeovers(spec, None, every=10, budget="all")
+
+
 def _state_mlp_dir(path: Path) -> Path:
     g = torch.Generator().manual_seed(3)
     stats = {

@@ -39,6 +39,7 @@ def test_the_script_writes_the_table_and_every_probe(run_script, tmp_path: Path)
         (["policy=demonstrator", "checkpoint=/x"], "policy=demonstrator takes no checkpoint="),
         (["policy=demonstrator", "every=0"], "every and episodes must be >= 1, got every=0"),
         (["policy=demonstrator", "split=train"], "split"),
+        (["policy=demonstrator", "budget=all"], "budget must be one of"),
     ],
 )
 def test_bad_input_is_refused_with_the_key_it_names(
