@@ -113,7 +113,7 @@ def main(dcfg: Any) -> None:
         "seeds": [e.seed for e in plan if e.skill == plan[0].skill],
     }
     path = write_takeovers(Path(cfg.out), episodes, meta)
-    print("\n" + takeover_table(summarize_takeovers(episodes)))
+    print("\n" + takeover_table(summarize_takeovers(episodes, horizon=cfg.max_steps)))
     print(f"[takeover] {cfg.split} split, a takeover every {cfg.every} steps; wrote {path}")
 
 

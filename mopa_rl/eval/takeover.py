@@ -184,12 +184,13 @@ def _rate(outcomes: Iterable[bool]) -> dict[str, Any]:
 
 
 def summarize_takeovers(
-    episodes: Sequence[TakeoverEpisode], *, stretches: int = 4
+    episodes: Sequence[TakeoverEpisode], *, stretches: int = 4, horizon: int | None = None
 ) -> dict[str, dict[str, Any]]:
     """Per skill: ``learner`` (its episodes' success), ``takeover`` (all probed states),
     ``takeover_after_failure`` (states of episodes the learner failed), ``by_phase``
     (phase -> rate) and ``by_stretch`` (the probes of the first, second, ... ``stretches``-th of
-    the time limit). Every rate is ``{"n", "rate" (percent), "ci95"}`` (``rate`` None when n = 0).
+    ``horizon``, the learner's time limit; default: its longest episode). Every rate is
+    ``{"n", "rate" (percent), "ci95"}`` (``rate`` None when n = 0).
     """
     by_skill: dict[str, list[TakeoverEpisode]] = {}
     for e in episodes:
@@ -197,9 +198,9 @@ def summarize_takeovers(
     out: dict[str, dict[str, Any]] = {}
     for skill, eps in by_skill.items():
         points = [p for e in eps for p in e.points]
-        horizon = max([e.steps for e in eps] + [p.step + p.steps for p in points])
+        limit = horizon if horizon is not None else max(e.steps for e in eps)
         phases = sorted({p.phase for p in points})
-        width = max(1, -(-horizon // stretches))
+        width = max(1, -(-limit // stretches))
         out[skill] = {
             "learner": _rate(e.success for e in eps),
             "takeover": _rate(p.success for p in points),
@@ -246,7 +247,7 @@ def write_takeovers(
     each written to a temporary file and renamed."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    summary = summarize_takeovers(episodes)
+    summary = summarize_takeovers(episodes, horizon=meta.get("max_steps"))
     doc = {**meta, "summary": summary, "episodes": [asdict(e) for e in episodes]}
     for name, text in (
         ("takeover.json", json.dumps(doc, indent=1)),

@@ -62,6 +62,14 @@ def test_the_summary_counts_each_rate_from_the_probes_it_names() -> None:
     )
     lo, hi = pick["takeover"]["ci95"]
     assert 0 < lo < 400 / 6 < hi < 100  # a Wilson interval around the rate
+    # against the time limit instead: stretches of 50 steps
+    limit = summarize_takeovers(_episodes(), stretches=4, horizon=200)[PICK]["by_stretch"]
+    assert {k: r["n"] for k, r in limit.items()} == {
+        "0-49": 5,
+        "50-99": 1,
+        "100-149": 0,
+        "150-199": 0,
+    }
     drawer = s[OPEN]
     assert drawer["takeover"]["rate"] == 0.0 and drawer["by_stretch"]["20-39"] == {
         "n": 0, "rate": None, "ci95": None,
