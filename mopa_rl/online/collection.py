@@ -62,6 +62,10 @@ class EnvFactory:
     label_horizon: int = 1
     """Also label each state with the demonstrator's next ``label_horizon`` actions from it
     (chunk-consistent labels, played in a twin env); 1: one-step labels only."""
+    reward_mode: str | None = None
+    """ManiSkill reward mode (null: the task's default, MiniHAB's normalized dense reward)."""
+    render_on_demand: bool = False
+    """Render the cameras only on steps whose input says ``"observe_next"``."""
 
     def __call__(self) -> Any:
         from torchrl.envs import Compose, InitTracker, TransformedEnv
@@ -77,6 +81,8 @@ class EnvFactory:
             seed_range=(ONLINE_SEEDS.start, ONLINE_SEEDS.stop),
             info_keys=None if self.info_keys is None else dict(self.info_keys),
             robot_mesh_keep=self.robot_mesh_keep if self.obs_mode != "state" else None,
+            reward_mode=self.reward_mode,
+            render_on_demand=self.render_on_demand and self.obs_mode != "state",
         )
         transforms = [InitTracker()]
         if self.label:

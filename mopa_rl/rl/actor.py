@@ -1,0 +1,86 @@
+"""A flow policy's noisy chain as a TorchRL actor: sample with log-probability, ``get_dist``.
+
+``ClipPPOLoss`` treats any module with ``get_dist`` as probabilistic: it calls
+``actor.get_dist(td).log_prob(td[action])`` and compares with ``td[sample_log_prob]``. Here the
+"action" is the chain (:data:`CHAIN_KEY`), its log-density is exact (:mod:`.chain`), and the env
+receives the first ``n_exec`` actions of the chain's last element (:data:`EXEC_CHUNK_KEY`, in raw
+units) through :class:`mopa_rl.rl.env.ChunkStep`.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+from mopa_rl.keys import ACTION_CHUNK_KEY, ACTION_KEY, VLA_ACTION_KEY
+from mopa_rl.models.flow_policy import FlowPolicy
+
+from .chain import ChainNoise, sample_chain
+from .distribution import FlowChainDistribution
+
+__all__ = ["CHAIN_KEY", "EXEC_CHUNK_KEY", "LOG_PROB_KEY", "FlowNoiseActor"]
+
+#: The sampled chain ``float32 (B, K + 1, H, A)`` in normalized action units.
+CHAIN_KEY: NestedKey = ("flow", "chain")
+#: Its log-density ``float32 (B,)`` at sampling time (the behaviour policy's).
+LOG_PROB_KEY: NestedKey = ("flow", "log_prob")
+#: The actions one decision executes ``float32 (B, n_exec, A)``, raw units.
+EXEC_CHUNK_KEY: NestedKey = (VLA_ACTION_KEY, "executed")
+
+
+class FlowNoiseActor(TensorDictModuleBase):
+    """Acts with the noisy chain of ``policy``; ``get_dist`` for the PPO ratio.
+
+    Reads ``policy.in_keys``; writes :data:`CHAIN_KEY`, :data:`LOG_PROB_KEY`,
+    ``("vla_action", "chunk")`` ``(B, H, A)``, :data:`EXEC_CHUNK_KEY` ``(B, n_exec, A)`` and
+    ``"action"`` (the first action), raw units.
+
+    Args:
+        policy: the flow policy (its velocity field is what RL fine-tunes).
+        noise: the chain's per-step std (:class:`~mopa_rl.rl.chain.ChainNoise`).
+        n_exec: actions executed per decision (``policy.cfg.n_exec`` by default).
+    """
+
+    #: Read by ``ClipPPOLoss`` to set its ``action`` / ``sample_log_prob`` keys.
+    dist_sample_keys: ClassVar[list[NestedKey]] = [CHAIN_KEY]
+    log_prob_keys: ClassVar[list[NestedKey]] = [LOG_PROB_KEY]
+
+    def __init__(self, policy: FlowPolicy, noise: ChainNoise, n_exec: int | None = None) -> None:
+        super().__init__()
+        self.policy, self.noise = policy, noise
+        self.n_exec = policy.cfg.n_exec if n_exec is None else n_exec
+        if not 1 <= self.n_exec <= policy.chunk_size:
+            raise ValueError(f"n_exec must be in [1, H={policy.chunk_size}], got {self.n_exec}")
+        self.in_keys = list(policy.in_keys)
+        self.out_keys = [CHAIN_KEY, LOG_PROB_KEY, ACTION_CHUNK_KEY, EXEC_CHUNK_KEY, ACTION_KEY]
+        self.generator: torch.Generator | None = None
+
+    def set_seed(self, seed: int) -> None:
+        """Draw the chains' noise from a generator seeded with ``seed``."""
+        self.generator = torch.Generator(device=self.policy.device).manual_seed(seed)
+
+    def get_dist(self, tensordict: TensorDictBase) -> FlowChainDistribution:
+        """The chain distribution at the observations of ``tensordict`` (any batch shape)."""
+        flat = tensordict.reshape(-1)
+        cond = self.policy.encode(flat)
+        return FlowChainDistribution(self.policy, self.noise, cond, tensordict.batch_size)
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Sample one decision per observation (batch ``[]`` or ``[B]``)."""
+        work = tensordict.reshape(-1)
+        cond = self.policy.encode(work)
+        chain, log_prob = sample_chain(self.policy, self.noise, cond, self.generator)
+        chunk = self.policy.action_normalizer.unnormalize(chain[:, -1])
+        shape = tensordict.batch_size
+        tensordict.set(CHAIN_KEY, chain.reshape(*shape, *chain.shape[1:]))
+        tensordict.set(LOG_PROB_KEY, log_prob.reshape(shape))
+        tensordict.set(ACTION_CHUNK_KEY, chunk.reshape(*shape, *chunk.shape[1:]))
+        executed = chunk[:, : self.n_exec]
+        tensordict.set(EXEC_CHUNK_KEY, executed.reshape(*shape, *executed.shape[1:]))
+        tensordict.set(ACTION_KEY, chunk[:, 0].reshape(*shape, chunk.shape[-1]))
+        return tensordict
