@@ -220,11 +220,13 @@ def worker_factories(
     single: bool = False,
     robot_mesh_keep: float | None = None,
     label_horizon: int = 1,
+    reward_mode: str | None = None,
+    render_on_demand: bool = False,
 ) -> list[WorkerEnvFactory]:
     """One env factory per worker process: the ``skills x workers_per_skill`` slots dealt round
     robin (worker ``w`` gets slots ``w, w + workers, ...``), each slot with its own episode seed
     and the suite's info key set. ``single``: one worker with every slot (``workers`` must be
-    1 or ``None``)."""
+    1 or ``None``). ``reward_mode`` / ``render_on_demand``: the slots' (:class:`EnvFactory`)."""
     from mopa_rl.envs.minihab.info_keys import info_keys_for
 
     if workers_per_skill < 1:
@@ -241,6 +243,8 @@ def worker_factories(
             info_keys=info_keys,
             robot_mesh_keep=robot_mesh_keep,
             label_horizon=label_horizon,
+            reward_mode=reward_mode,
+            render_on_demand=render_on_demand,
         )
         for i in range(workers_per_skill)
         for j, skill in enumerate(skills)

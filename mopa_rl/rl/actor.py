@@ -20,7 +20,7 @@ from mopa_rl.keys import ACTION_CHUNK_KEY, ACTION_KEY, VLA_ACTION_KEY
 from mopa_rl.models.flow_policy import FlowPolicy
 
 from .chain import ChainNoise, sample_chain
-from .distribution import FlowChainDistribution
+from .distribution import LOG_PROB_REDUCTIONS, FlowChainDistribution, reduce_log_prob
 
 __all__ = ["CHAIN_KEY", "EXEC_CHUNK_KEY", "LOG_PROB_KEY", "FlowNoiseActor"]
 
@@ -43,15 +43,26 @@ class FlowNoiseActor(TensorDictModuleBase):
         policy: the flow policy (its velocity field is what RL fine-tunes).
         noise: the chain's per-step std (:class:`~mopa_rl.rl.chain.ChainNoise`).
         n_exec: actions executed per decision (``policy.cfg.n_exec`` by default).
+        reduce: what :data:`LOG_PROB_KEY` and ``get_dist`` report: the chain's exact
+            log-density (``"sum"``) or that per dimension (``"mean"``, see
+            :class:`~mopa_rl.rl.distribution.FlowChainDistribution`).
     """
 
     #: Read by ``ClipPPOLoss`` to set its ``action`` / ``sample_log_prob`` keys.
     dist_sample_keys: ClassVar[list[NestedKey]] = [CHAIN_KEY]
     log_prob_keys: ClassVar[list[NestedKey]] = [LOG_PROB_KEY]
 
-    def __init__(self, policy: FlowPolicy, noise: ChainNoise, n_exec: int | None = None) -> None:
+    def __init__(
+        self,
+        policy: FlowPolicy,
+        noise: ChainNoise,
+        n_exec: int | None = None,
+        reduce: str = "sum",
+    ) -> None:
         super().__init__()
-        self.policy, self.noise = policy, noise
+        if reduce not in LOG_PROB_REDUCTIONS:
+            raise ValueError(f"reduce must be one of {list(LOG_PROB_REDUCTIONS)}, got {reduce!r}")
+        self.policy, self.noise, self.reduce = policy, noise, reduce
         self.n_exec = policy.cfg.n_exec if n_exec is None else n_exec
         if not 1 <= self.n_exec <= policy.chunk_size:
             raise ValueError(f"n_exec must be in [1, H={policy.chunk_size}], got {self.n_exec}")
@@ -67,7 +78,9 @@ class FlowNoiseActor(TensorDictModuleBase):
         """The chain distribution at the observations of ``tensordict`` (any batch shape)."""
         flat = tensordict.reshape(-1)
         cond = self.policy.encode(flat)
-        return FlowChainDistribution(self.policy, self.noise, cond, tensordict.batch_size)
+        return FlowChainDistribution(
+            self.policy, self.noise, cond, tensordict.batch_size, self.reduce
+        )
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -75,6 +88,7 @@ class FlowNoiseActor(TensorDictModuleBase):
         work = tensordict.reshape(-1)
         cond = self.policy.encode(work)
         chain, log_prob = sample_chain(self.policy, self.noise, cond, self.generator)
+        log_prob = reduce_log_prob(log_prob, chain[0].numel(), self.reduce)
         chunk = self.policy.action_normalizer.unnormalize(chain[:, -1])
         shape = tensordict.batch_size
         tensordict.set(CHAIN_KEY, chain.reshape(*shape, *chain.shape[1:]))

@@ -12,7 +12,14 @@ from mopa_rl.models.flow_policy import FlowPolicy
 
 from .chain import ChainNoise, chain_log_prob, sample_chain
 
-__all__ = ["FlowChainDistribution"]
+__all__ = ["LOG_PROB_REDUCTIONS", "FlowChainDistribution", "reduce_log_prob"]
+
+LOG_PROB_REDUCTIONS = ("sum", "mean")
+
+
+def reduce_log_prob(log_prob: torch.Tensor, size: int, reduce: str) -> torch.Tensor:
+    """The chain log-density ``(B,)`` as PPO uses it: itself (``"sum"``) or per dimension."""
+    return log_prob if reduce == "sum" else log_prob / size
 
 
 class FlowChainDistribution(Distribution):
@@ -28,6 +35,10 @@ class FlowChainDistribution(Distribution):
         noise: the chain's per-step std.
         cond: ``policy.encode(td)`` of batch ``[N]``.
         batch_shape: the shape :meth:`log_prob` returns (the caller's batch, ``N`` elements).
+        reduce: ``"sum"``: the chain's exact log-density; ``"mean"``: that divided by the chain's
+            size ``(K + 1) H A``, so that PPO's ratio is the per-dimension geometric mean of the
+            chain's density ratio (DPPO's conditioning: over a few hundred dimensions the exact
+            ratio leaves any clip range after one small step).
     """
 
     arg_constraints: ClassVar[dict] = {}
@@ -39,8 +50,11 @@ class FlowChainDistribution(Distribution):
         noise: ChainNoise,
         cond: TensorDictBase,
         batch_shape: torch.Size,
+        reduce: str = "sum",
     ) -> None:
-        self.policy, self.noise, self.cond = policy, noise, cond
+        if reduce not in LOG_PROB_REDUCTIONS:
+            raise ValueError(f"reduce must be one of {list(LOG_PROB_REDUCTIONS)}, got {reduce!r}")
+        self.policy, self.noise, self.cond, self.reduce = policy, noise, cond, reduce
         k = policy.cfg.num_inference_steps
         event = torch.Size((k + 1, policy.chunk_size, policy.embodiment.action_dim))
         super().__init__(torch.Size(batch_shape), event, validate_args=False)
@@ -48,7 +62,10 @@ class FlowChainDistribution(Distribution):
     def log_prob(self, value: torch.Tensor) -> torch.Tensor:
         """``log p(chain)`` of ``value (*batch_shape, K + 1, H, A)`` -> ``batch_shape``."""
         flat = value.reshape(-1, *self.event_shape)
-        return chain_log_prob(self.policy, self.noise, self.cond, flat).reshape(self.batch_shape)
+        log_prob = chain_log_prob(self.policy, self.noise, self.cond, flat)
+        return reduce_log_prob(log_prob, self.event_shape.numel(), self.reduce).reshape(
+            self.batch_shape
+        )
 
     @torch.no_grad()
     def sample(self, sample_shape: tuple[int, ...] = ()) -> torch.Tensor:
