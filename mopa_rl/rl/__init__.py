@@ -10,7 +10,7 @@
 - :mod:`.run`: the resumable fine-tuning loop behind ``scripts/rl.py``.
 """
 
-from .actor import CHAIN_KEY, EXEC_CHUNK_KEY, LOG_PROB_KEY, FlowNoiseActor
+from .actor import CHAIN_KEY, COND_KEY, EXEC_CHUNK_KEY, LOG_PROB_KEY, FlowNoiseActor
 from .chain import ChainNoise, chain_log_prob, sample_chain
 from .distribution import FlowChainDistribution
 from .loss import FlowPPOLoss
@@ -18,6 +18,7 @@ from .value import StateValue
 
 __all__ = [
     "CHAIN_KEY",
+    "COND_KEY",
     "EXEC_CHUNK_KEY",
     "LOG_PROB_KEY",
     "ChainNoise",

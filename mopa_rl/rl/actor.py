@@ -22,12 +22,15 @@ from mopa_rl.models.flow_policy import FlowPolicy
 from .chain import ChainNoise, sample_chain
 from .distribution import LOG_PROB_REDUCTIONS, FlowChainDistribution, reduce_log_prob
 
-__all__ = ["CHAIN_KEY", "EXEC_CHUNK_KEY", "LOG_PROB_KEY", "FlowNoiseActor"]
+__all__ = ["CHAIN_KEY", "COND_KEY", "EXEC_CHUNK_KEY", "LOG_PROB_KEY", "FlowNoiseActor"]
 
 #: The sampled chain ``float32 (B, K + 1, H, A)`` in normalized action units.
 CHAIN_KEY: NestedKey = ("flow", "chain")
 #: Its log-density ``float32 (B,)`` at sampling time (the behaviour policy's).
 LOG_PROB_KEY: NestedKey = ("flow", "log_prob")
+#: The policy's conditioning of each decision (``policy.encode``), cached for the update when the
+#: perception is frozen: the epochs then reuse it instead of re-running the backbone.
+COND_KEY: NestedKey = ("flow", "cond")
 #: The actions one decision executes ``float32 (B, n_exec, A)``, raw units.
 EXEC_CHUNK_KEY: NestedKey = (VLA_ACTION_KEY, "executed")
 
@@ -75,12 +78,24 @@ class FlowNoiseActor(TensorDictModuleBase):
         self.generator = torch.Generator(device=self.policy.device).manual_seed(seed)
 
     def get_dist(self, tensordict: TensorDictBase) -> FlowChainDistribution:
-        """The chain distribution at the observations of ``tensordict`` (any batch shape)."""
+        """The chain distribution at the observations of ``tensordict`` (any batch shape); the
+        conditioning cached by :meth:`cache_encoding` when present."""
         flat = tensordict.reshape(-1)
-        cond = self.policy.encode(flat)
+        cond = flat.get(COND_KEY, None)
+        if cond is None:
+            cond = self.policy.encode(flat)
         return FlowChainDistribution(
             self.policy, self.noise, cond, tensordict.batch_size, self.reduce
         )
+
+    @torch.no_grad()
+    def cache_encoding(self, data: TensorDictBase, chunk: int = 256) -> TensorDictBase:
+        """Write :data:`COND_KEY` (``policy.encode`` of every decision, no gradients) into
+        ``data``, ``chunk`` decisions at a time. Only valid while the encoder is not trained."""
+        flat = data.reshape(-1)
+        parts = [self.policy.encode(flat[i : i + chunk]) for i in range(0, flat.shape[0], chunk)]
+        cond = torch.cat(parts, dim=0) if len(parts) > 1 else parts[0]
+        return data.set(COND_KEY, cond.reshape(data.shape))
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -178,6 +178,8 @@ class RLRun:
         t1 = time.perf_counter()
         data = data.to(self.policy.device)
         compute_advantage(data, self.gae)
+        if not cfg.train_perception:  # the encoder is frozen: encode each decision once
+            self.actor.cache_encoding(data)
         losses = ppo_update(
             data,
             self.loss,

@@ -147,3 +147,15 @@ def test_actor_writes_chain_chunk_and_executed_actions(toy_imitation):
     assert single.get(CHAIN_KEY).shape == (5, 4, 2) and single.get(LOG_PROB_KEY).shape == ()
     with pytest.raises(ValueError, match=r"n_exec must be in \[1, H=4\]"):
         FlowNoiseActor(policy, ChainNoise(STATE_DIM, 4, 2), n_exec=5)
+
+
+def test_cached_encoding_gives_the_same_log_prob(toy_imitation):
+    from mopa_rl.rl import COND_KEY
+
+    actor = FlowNoiseActor(toy_imitation, ChainNoise(STATE_DIM, 4, 2))
+    td = actor(_obs(5))
+    with torch.no_grad():
+        plain = actor.get_dist(td).log_prob(td.get(CHAIN_KEY))
+        actor.cache_encoding(td, chunk=2)  # in chunks of 2: the pieces are joined in order
+        assert td.get(COND_KEY).batch_size == (5,)
+        torch.testing.assert_close(actor.get_dist(td).log_prob(td.get(CHAIN_KEY)), plain)

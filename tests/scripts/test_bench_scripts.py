@@ -175,3 +175,23 @@ def test_bench_render_compares_original_and_decimated_meshes(tmp_path: Path) -> 
     assert rows[1]["mean_abs_pixel_diff"] > 0 and rows[1]["rgb_steps_per_s"] > 0
     assert (out / "frames_keep0.25.png").is_file()
     assert (out / "bench_render.md").read_text().strip() in stdout
+
+
+@pytest.mark.sim
+def test_bench_rl_breaks_an_iteration_down(tmp_path: Path) -> None:
+    out = tmp_path / "rl"
+    stdout = _run(
+        "bench/rl.py",
+        "obs_modes=[state]",
+        "decisions=16",
+        "minibatch_size=8",
+        "max_steps=10",
+        "eval_episodes=1",
+        f"out={out}",
+    )
+    (row,) = json.loads((out / "bench_rl.json").read_text())
+    assert row["obs_mode"] == "state" and row["env_steps"] == 32  # 16 decisions x n_exec 2
+    assert row["env_steps_per_s"] > 0 and row["updates"] == 8 and row["eval_frames_per_s"] > 0
+    assert sum(row["share"].values()) == pytest.approx(1.0, abs=0.02)
+    assert row["share"]["rendering"] == 0.0  # state mode renders nothing
+    assert (out / "bench_rl.md").read_text().strip() in stdout
