@@ -3,7 +3,7 @@ SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
 export MS_ASSET_DIR ?= $(CURDIR)/.maniskill
-PYTEST_ARGS ?=
+PYTEST_ARGS ?= --durations=30
 # Test processes (pytest-xdist; whole files per process, so module fixtures are built once),
 # each on one torch thread: 2 on the 2-core machines. PYTEST_WORKERS=0 runs in this process.
 PYTEST_WORKERS ?= 2

@@ -76,3 +76,6 @@ class RLConfig:
     threads: int | None = None
     """torch threads of the learner process (null: torch's default)."""
     progress: bool = True
+    logger: str | None = "csv"
+    """TorchRL logger backend for the per-iteration scalars, in OUT/logs (csv | tensorboard |
+    wandb; null: none). Steps are environment steps."""

@@ -121,6 +121,11 @@ class RLRun:
         if self.state["finished"]:
             self._load_train_state()
         self.acting: FlowNoiseActor | None = None
+        self.logger = None
+        if cfg.logger:
+            from torchrl.record.loggers import get_logger
+
+            self.logger = get_logger(cfg.logger, str(self.out / "logs"), "rl")
 
     # -- the loop ---------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -132,6 +137,7 @@ class RLRun:
             record = {"iteration": 0, "env_steps": 0, "decisions": 0}
             record.update(self._evaluate(0))
             self._record(record)
+            self._log(record)
         collector = None
         bar = tqdm(
             total=cfg.iterations,
@@ -151,6 +157,7 @@ class RLRun:
                 self._save_train_state(k)
                 self._record(record)
                 _remove_older_train_states(self.out, k)
+                self._log(record)
                 bar.update(1)
                 bar.set_postfix(
                     success=f"{record['episode_success']:.2f}",
@@ -203,6 +210,24 @@ class RLRun:
             "losses": losses,
             "seconds": {"collect": t1 - t0, "update": t2 - t1},
         }
+
+    def _log(self, record: dict[str, Any]) -> None:
+        """The iteration's scalars, at its environment step count."""
+        if self.logger is None:
+            return
+        step = int(record["env_steps"])
+        scalars = {
+            f"rl/{k}": record[k] for k in ("episode_success", "reward_per_decision") if k in record
+        }
+        scalars.update({f"loss/{k}": v for k, v in record.get("losses", {}).items()})
+        scalars.update({f"seconds/{k}": v for k, v in record.get("seconds", {}).items()})
+        if "eval" in record:
+            scalars["eval/success_mean"] = record["eval"]["mean"]
+            for skill, row in record["eval"]["skills"].items():
+                scalars[f"eval/{skill}"] = row["mean"]
+        for name, value in scalars.items():
+            if value == value:  # NaN (no finished episode in the batch) is left out
+                self.logger.log_scalar(name, float(value), step=step)
 
     # -- collection -------------------------------------------------------------------------
     def _make_collector(self) -> tuple[Any, Any]:

@@ -74,6 +74,8 @@ def test_rl_run_trains_evaluates_keeps_the_best_and_resumes(start: Path, tmp_pat
     assert (out / "best").resolve().is_dir() and (out / "curve.png").is_file()
     assert [p.name for p in out.glob("rl_state_*.pt")] == ["rl_state_0002.pt"]
     assert set(summary["seconds"]) == {"collect", "update", "eval"}
+    logged = (out / "logs" / "rl" / "scalars" / "eval" / "success_mean.csv").read_text().split()
+    assert [line.split(",")[0] for line in logged] == ["0", "64"]  # at their env steps
 
     # Again with more iterations: continues after iteration 2 with the saved optimizer state.
     summary = run_rl(_cfg(start, out, 3))
