@@ -24,8 +24,9 @@ class RLConfig:
     workers."""
     epochs: int = 4
     minibatch_size: int = 128
-    lr: float = 1.0e-4
-    """Adam's rate for the policy's velocity field."""
+    lr: float = 1.0e-5
+    """Adam's rate for the policy's velocity field (chosen on validation, docs/results.md
+    2026-12-25: 3e-5 collapsed a state-only policy within 20 iterations)."""
     noise_lr: float = 3.0e-4
     critic_lr: float = 1.0e-3
     gamma: float = 0.99
@@ -36,8 +37,9 @@ class RLConfig:
     """sum (the chain's exact log-density in the ratio) | mean (per dimension: the geometric mean
     of the density ratio over the chain's (K+1) H A dims, DPPO's conditioning; with sum one small
     step moves the ratio out of any clip range)."""
-    target_kl: float | None = None
-    """Stop an iteration's epochs once their mean approximate KL exceeds this (null: never)."""
+    target_kl: float | None = 0.002
+    """Stop an iteration's epochs once their mean approximate KL (per chain dimension with
+    log_prob=mean) exceeds this (null: never)."""
     max_grad_norm: float = 1.0
     kl_coeff: float = 0.0
     """Weight of the KL penalty to the imitation start (0: off)."""
